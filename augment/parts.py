@@ -1,0 +1,186 @@
+"""The ``vusnet-parts/1`` part annotation of a car CAD model: 6 movable + 4 semantic parts with hinges.
+
+One JSON file per model, coordinates in the model frame as stored in the model file::
+
+    {"format": "vusnet-parts/1", "model": "biaozhi-liangxiang",
+     "frame": {"front": [0, 0, 1], "left": [1, 0, 0], "up": [0, -1, 0]},
+     "parts": {
+       "door_fl": {"kind": "movable", "faces": [0-based face indices],
+                   "hinge": {"origin": [x, y, z], "direction": [dx, dy, dz]},
+                   "angle_range_deg": [0, 70]},
+       "headlight_left": {"kind": "semantic", "faces": [...]}}}
+
+``frame`` gives the car's own front, left and up as unit vectors of the model frame. A hinge's
+direction is signed so that a positive angle (right-hand rule) opens the part away from the body.
+Parts may be absent (a two-door model has no back doors); parts present must not share faces.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from augment.vocab import MOVABLE_PARTS, PART_NAMES, SEMANTIC_PARTS
+
+FORMAT = "vusnet-parts/1"
+
+
+class PartAnnotationError(ValueError):
+    """A part annotation file is malformed; the message names the file and the field."""
+
+
+@dataclass(frozen=True)
+class Hinge:
+    """Motion axis of a movable part (model frame, metres). ``direction`` is unit length."""
+
+    origin: np.ndarray
+    direction: np.ndarray
+
+
+@dataclass
+class Part:
+    name: str
+    kind: str  # "movable" | "semantic"
+    faces: np.ndarray  # (N,) int64, 0-based, sorted, unique
+    hinge: Hinge | None = None
+    angle_range_deg: tuple[float, float] | None = None
+
+
+@dataclass
+class PartAnnotation:
+    model: str
+    frame: dict[str, np.ndarray]
+    parts: dict[str, Part] = field(default_factory=dict)
+
+    def movable(self) -> list[str]:
+        return [n for n in MOVABLE_PARTS if n in self.parts]
+
+    def semantic(self) -> list[str]:
+        return [n for n in SEMANTIC_PARTS if n in self.parts]
+
+    def face_labels(self, num_faces: int) -> np.ndarray:
+        """(F,) int16 index into ``PART_NAMES`` per face, -1 for body faces."""
+        labels = np.full(num_faces, -1, dtype=np.int16)
+        for i, name in enumerate(PART_NAMES):
+            if name in self.parts:
+                labels[self.parts[name].faces] = i
+        return labels
+
+    def to_json(self) -> dict:
+        parts = {}
+        for name in PART_NAMES:
+            if name not in self.parts:
+                continue
+            p = self.parts[name]
+            d: dict = {"kind": p.kind, "faces": [int(i) for i in p.faces]}
+            if p.hinge is not None:
+                d["hinge"] = {"origin": [float(x) for x in p.hinge.origin],
+                              "direction": [float(x) for x in p.hinge.direction]}
+            if p.angle_range_deg is not None:
+                d["angle_range_deg"] = [float(x) for x in p.angle_range_deg]
+            parts[name] = d
+        return {"format": FORMAT, "model": self.model,
+                "frame": {k: [float(x) for x in v] for k, v in self.frame.items()}, "parts": parts}
+
+
+def _vec3(value, where: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise PartAnnotationError(f"{where}: expected 3 numbers, got {value!r}") from None
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise PartAnnotationError(f"{where}: expected 3 finite numbers, got {value!r}")
+    return arr
+
+
+def parse_parts(data: dict, source: str = "<dict>", num_faces: int | None = None) -> PartAnnotation:
+    """Validate a decoded ``vusnet-parts/1`` document; errors name ``source`` and the field."""
+    if not isinstance(data, dict):
+        raise PartAnnotationError(f"{source}: expected a JSON object")
+    if data.get("format") != FORMAT:
+        raise PartAnnotationError(f"{source}: field 'format' must be {FORMAT!r}, got {data.get('format')!r}")
+    model = data.get("model")
+    if not isinstance(model, str) or not model:
+        raise PartAnnotationError(f"{source}: field 'model' must be a non-empty string")
+    frame_in = data.get("frame")
+    if not isinstance(frame_in, dict):
+        raise PartAnnotationError(f"{source}: field 'frame' must be an object with front, left, up")
+    frame = {}
+    for axis in ("front", "left", "up"):
+        v = _vec3(frame_in.get(axis), f"{source}: frame.{axis}")
+        n = np.linalg.norm(v)
+        if n < 1e-9:
+            raise PartAnnotationError(f"{source}: frame.{axis} has zero length")
+        frame[axis] = v / n
+    parts_in = data.get("parts")
+    if not isinstance(parts_in, dict):
+        raise PartAnnotationError(f"{source}: field 'parts' must be an object")
+    parts: dict[str, Part] = {}
+    owner: dict[int, str] = {}
+    for name, p in parts_in.items():
+        where = f"{source}: parts.{name}"
+        if name not in PART_NAMES:
+            raise PartAnnotationError(f"{where}: unknown part (expected one of {', '.join(PART_NAMES)})")
+        if not isinstance(p, dict):
+            raise PartAnnotationError(f"{where}: expected an object")
+        kind = "movable" if name in MOVABLE_PARTS else "semantic"
+        if p.get("kind", kind) != kind:
+            raise PartAnnotationError(f"{where}.kind: must be {kind!r}, got {p.get('kind')!r}")
+        try:
+            faces = np.asarray(p.get("faces"), dtype=np.int64).reshape(-1)
+        except (TypeError, ValueError):
+            raise PartAnnotationError(f"{where}.faces: expected a list of integers") from None
+        if faces.size == 0:
+            raise PartAnnotationError(f"{where}.faces: empty (omit the part instead)")
+        if faces.min() < 0 or (num_faces is not None and faces.max() >= num_faces):
+            raise PartAnnotationError(
+                f"{where}.faces: index out of range [0, {num_faces}): min {faces.min()}, max {faces.max()}")
+        faces = np.unique(faces)
+        for fi in faces:
+            other = owner.get(int(fi))
+            if other is not None:
+                raise PartAnnotationError(f"{where}.faces: face {int(fi)} also belongs to part {other!r}")
+            owner[int(fi)] = name
+        hinge = None
+        angle_range = None
+        if kind == "movable":
+            h = p.get("hinge")
+            if not isinstance(h, dict):
+                raise PartAnnotationError(f"{where}.hinge: required for a movable part")
+            origin = _vec3(h.get("origin"), f"{where}.hinge.origin")
+            direction = _vec3(h.get("direction"), f"{where}.hinge.direction")
+            n = np.linalg.norm(direction)
+            if n < 1e-9:
+                raise PartAnnotationError(f"{where}.hinge.direction: zero length")
+            hinge = Hinge(origin=origin, direction=direction / n)
+            rng = p.get("angle_range_deg", [0.0, 70.0])
+            try:
+                lo, hi = (float(x) for x in rng)
+            except (TypeError, ValueError):
+                raise PartAnnotationError(f"{where}.angle_range_deg: expected [min, max] degrees") from None
+            if not (0.0 <= lo <= hi <= 180.0):
+                raise PartAnnotationError(f"{where}.angle_range_deg: expected 0 <= min <= max <= 180, got {rng}")
+            angle_range = (lo, hi)
+        parts[name] = Part(name=name, kind=kind, faces=faces, hinge=hinge, angle_range_deg=angle_range)
+    return PartAnnotation(model=model, frame=frame, parts=parts)
+
+
+def load_parts(path: str | Path, num_faces: int | None = None) -> PartAnnotation:
+    """Read and validate a part annotation file; ``num_faces`` enables the face-range check."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise PartAnnotationError(f"{path}: no such part annotation file") from None
+    except json.JSONDecodeError as e:
+        raise PartAnnotationError(f"{path}: not valid JSON ({e})") from None
+    return parse_parts(data, str(path), num_faces)
+
+
+def save_parts(annotation: PartAnnotation, path: str | Path) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(annotation.to_json(), separators=(",", ":")))
