@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml | $(BIN)/python
 install: $(STAMP)
 
 train: install
-	$(BIN)/python -m vusnet.cli.train_main $(ARGS)
+	$(BIN)/vusnet-render-poses $(ARGS)
 
 test: install
 	$(BIN)/python -m pytest $(PYTEST_ARGS)

@@ -1,0 +1,73 @@
+"""Shared fixtures. Real ApolloCar3D material lives in ../shared (absent on users' machines)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vusnet.paths import SHARED_DIR
+
+APOLLO_SHARED = SHARED_DIR / "apollocar3d"
+
+
+def _need_shared() -> Path:
+    if not (APOLLO_SHARED / "car_models_json").is_dir():
+        pytest.skip(f"real ApolloCar3D material not found at {APOLLO_SHARED} (only present in the project's CI)")
+    return APOLLO_SHARED
+
+
+@pytest.fixture(scope="session")
+def apollo_shared() -> Path:
+    """../shared/apollocar3d: 5 real car models, 25 real car_poses files, one old-format pkl."""
+    return _need_shared()
+
+
+@pytest.fixture(scope="session")
+def real_models(apollo_shared):
+    """{car_id: CarModel} for the real models present in ../shared."""
+    from datamodules.apollo_models import APOLLO_CAR_MODELS
+    from datamodules.apollocar3d import load_car_model
+
+    name_to_id = {name: i for i, (name, _) in APOLLO_CAR_MODELS.items()}
+    out = {}
+    for p in sorted((apollo_shared / "car_models_json").glob("*.json")):
+        out[name_to_id[p.stem]] = load_car_model(p)
+    return out
+
+
+@pytest.fixture(scope="session")
+def real_poses(apollo_shared):
+    """[(file stem, [CarPose, ...])] for the 25 real car_poses files."""
+    from datamodules.apollocar3d import load_car_poses
+
+    return [(p.stem, load_car_poses(p)) for p in sorted((apollo_shared / "car_poses").glob("*.json"))]
+
+
+@pytest.fixture(scope="session")
+def real_instances(real_models, real_poses):
+    """Up to one real (model, pose) pair per real model: the real poses of cars whose model we have."""
+    seen = {}
+    for _, cars in real_poses:
+        for c in cars:
+            if c.car_id in real_models and c.car_id not in seen:
+                seen[c.car_id] = (real_models[c.car_id], c.pose)
+    # Models no real pose refers to get a real pose of another car (poses are model-agnostic).
+    spare = [c.pose for _, cars in real_poses for c in cars]
+    for i, (cid, m) in enumerate(sorted(real_models.items())):
+        if cid not in seen:
+            seen[cid] = (m, spare[(7 * i) % len(spare)])
+    return [seen[k] for k in sorted(seen)]
+
+
+def write_json(path: Path, obj) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(obj))
+    return path
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(0)
