@@ -262,12 +262,14 @@ def read_keypoints(path: str | Path) -> np.ndarray:
 
 @dataclass
 class ApolloSample:
-    """One image of an ApolloCar3D-format tree. ``K`` is for the image at its stored size."""
+    """One image of an ApolloCar3D-format tree. ``K`` belongs to images of ``K_size`` (width, height);
+    scale it (``augment.camera.scale_intrinsics``) when the stored image has another size."""
 
     image_id: str
     image_path: Path
     cars: list[CarPose]
     K: np.ndarray
+    K_size: tuple[int, int] = APOLLO_IMAGE_SIZE
     ignore_mask_path: Path | None = None
     keypoint_dir: Path | None = None
 
@@ -330,14 +332,16 @@ def _model_table(root: Path) -> dict[int, str]:
     return {i: name for i, (name, _) in APOLLO_CAR_MODELS.items()}
 
 
-def _read_camera_dir(camera_dir: Path, name: str) -> np.ndarray | None:
-    """Intrinsics from ``camera/<name>.cam`` style files (``intrinsic: fx fy cx cy`` or four numbers)."""
+def _read_camera_dir(camera_dir: Path, name: str) -> tuple[np.ndarray, tuple[int, int]] | None:
+    """Intrinsics from ``camera/<name>.cam`` (``fx fy cx cy`` and optionally the image ``width height``
+    they belong to; the ApolloCar3D size otherwise)."""
     for cand in (camera_dir / f"{name}.cam", camera_dir / f"{name}.txt"):
         if cand.is_file():
             nums = [float(x) for x in re.findall(r"[-+]?\d+\.?\d*(?:[eE][-+]?\d+)?", cand.read_text())]
-            if len(nums) >= 4:
-                return intrinsics(*nums[:4])
-            raise ApolloDataError(f"{cand}: expected four numbers fx fy cx cy")
+            if len(nums) in (4, 6):
+                size = (int(nums[4]), int(nums[5])) if len(nums) == 6 else APOLLO_IMAGE_SIZE
+                return intrinsics(*nums[:4]), size
+            raise ApolloDataError(f"{cand}: expected numbers 'fx fy cx cy [width height]', got {len(nums)}")
     return None
 
 
@@ -364,7 +368,7 @@ class ApolloCar3DTree:
         self.strict = strict
         self.models = _ModelStore(self.root, _model_table(self.root))
         self.skipped: Counter[str] = Counter()
-        self.K = self._camera()
+        self.K, self.K_size = self._camera()
         self.samples: list[ApolloSample] = []
         for image_id in self._split_ids(split):
             sample = self._make_sample(image_id)
@@ -387,13 +391,13 @@ class ApolloCar3DTree:
                 return d
         raise ApolloDataError(f"{self.root}: no images/ and car_poses/ folders here or one level below")
 
-    def _camera(self) -> np.ndarray:
+    def _camera(self) -> tuple[np.ndarray, tuple[int, int]]:
         for cam_dir in (self.root / "camera", self.data_dir / "camera"):
             if cam_dir.is_dir():
-                K = _read_camera_dir(cam_dir, "Camera_5")
-                if K is not None:
-                    return K
-        return APOLLO_CAMERA_5.copy()
+                found = _read_camera_dir(cam_dir, "Camera_5")
+                if found is not None:
+                    return found
+        return APOLLO_CAMERA_5.copy(), APOLLO_IMAGE_SIZE
 
     def _split_ids(self, split: str) -> list[str]:
         poses_dir = self.data_dir / "car_poses"
@@ -437,7 +441,7 @@ class ApolloCar3DTree:
         ignore = self.data_dir / "ignore_mask" / f"{image_id}.jpg"
         kp = self.data_dir / "keypoints" / image_id
         return ApolloSample(image_id=image_id, image_path=image_path, cars=cars, K=self.K.copy(),
-                            ignore_mask_path=ignore if ignore.is_file() else None,
+                            K_size=self.K_size, ignore_mask_path=ignore if ignore.is_file() else None,
                             keypoint_dir=kp if kp.is_dir() else None)
 
     def __len__(self) -> int:

@@ -1,0 +1,226 @@
+"""On-the-fly VUS augmentation: source scenes edited per sample inside DataLoader workers.
+
+A *source* yields :class:`augment.edit.scene.Scene` objects (an ApolloCar3D-format tree with part
+annotations: the real dataset or the built-in synthetic world). :class:`AugmentedDataset` draws a scene,
+edits it with ``augment.edit.edit_scene`` under a generator seeded by ``(seed, epoch, index)``, applies
+the geometric transform and returns detection tensors. The same seed gives the same augmented sample
+whatever the number of workers, because nothing depends on which worker runs it or in what order.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from augment.camera import scale_intrinsics
+from augment.edit.edit import edit_scene
+from augment.edit.sampler import EditConfig
+from augment.edit.scene import Scene, SceneCar
+from augment.parts import PartAnnotationError, load_parts
+from augment.vocab import CATEGORY_CAR, CATEGORY_CAR_UNCOMMON
+from datamodules.apollocar3d import ApolloCar3DTree, ApolloDataError
+from datamodules.sample import Instance, Sample, to_tensors
+from datamodules.transforms import TrainTransform
+
+log = logging.getLogger(__name__)
+
+#: Errors that make one sample unusable without stopping training.
+SAMPLE_ERRORS = (ApolloDataError, PartAnnotationError, cv2.error, ValueError, OSError)
+
+
+class ApolloSceneSource:
+    """Scenes from an ApolloCar3D-format tree, resized to the training size, cars with their parts.
+
+    Args:
+        root: tree root (see :class:`datamodules.apollocar3d.ApolloCar3DTree`).
+        split: ``train`` | ``val`` | ``all``.
+        parts_dir: folder of ``<model>.json`` part annotations (default ``<root>/parts``); a model without
+            an annotation is still labelled but never edited.
+        size: ``(width, height)`` the image (and K) is resized to before editing; None keeps it.
+        max_images: use only the first N images (training-set size ablations).
+    """
+
+    def __init__(self, root: str | Path, split: str = "train", parts_dir: str | Path | None = None,
+                 size: tuple[int, int] | list[int] | None = None, max_images: int | None = None):
+        self.tree = ApolloCar3DTree(root, split)
+        self.parts_dir = Path(parts_dir) if parts_dir else Path(root) / "parts"
+        self.size = None if size is None else (int(size[0]), int(size[1]))
+        self.max_images = max_images
+        self._parts: dict[int, object] = {}
+        self.missing_parts: set[str] = set()
+        if len(self.tree) == 0:
+            raise ApolloDataError(f"{root} [{split}]: no usable images (skipped: {dict(self.tree.skipped)})")
+
+    def __len__(self) -> int:
+        n = len(self.tree)
+        return n if self.max_images is None else min(n, int(self.max_images))
+
+    def parts(self, car_id: int):
+        if car_id not in self._parts:
+            model = self.tree.model(car_id)
+            path = self.parts_dir / f"{model.name}.json"
+            if path.is_file():
+                self._parts[car_id] = load_parts(path, num_faces=len(model.faces))
+            else:
+                self._parts[car_id] = None
+                if model.name not in self.missing_parts:
+                    self.missing_parts.add(model.name)
+                    log.warning("%s: no part annotation for model %s: its cars are labelled, never edited",
+                                self.parts_dir, model.name)
+        return self._parts[car_id]
+
+    def scene(self, index: int) -> Scene:
+        s = self.tree[index]
+        image = self.tree.load_image(s)
+        H, W = image.shape[:2]
+        # The tree's K belongs to its native image size: follow the stored image, then the training size.
+        K = scale_intrinsics(s.K, s.K_size, (W, H)) if tuple(s.K_size) != (W, H) else s.K
+        ignore = self.tree.load_ignore_mask(s)
+        if self.size is not None and (W, H) != self.size:
+            K = scale_intrinsics(K, (W, H), self.size)
+            image = cv2.resize(image, self.size, interpolation=cv2.INTER_AREA)
+            if ignore is not None:
+                ignore = cv2.resize(ignore.astype(np.uint8), self.size, interpolation=cv2.INTER_NEAREST) > 0
+        cars = []
+        for c in s.cars:
+            m = self.tree.model(c.car_id)
+            cars.append(SceneCar(vertices=m.vertices, faces=m.faces, pose=c.pose, parts=self.parts(c.car_id),
+                                 model=m.name, car_id=c.car_id,
+                                 visible_rate=1.0 if c.visible_rate is None else c.visible_rate,
+                                 area=0.0 if c.area is None else c.area))
+        return Scene(image=image, K=K, cars=cars, ignore_mask=ignore, image_id=s.image_id)
+
+
+class AugmentedDataset(torch.utils.data.Dataset):
+    """Edited samples of a source, deterministic in ``(seed, epoch, index)``.
+
+    Items are indexed by ``(epoch, index)`` tuples (see :class:`EpochIndexSampler`) or plain ints (epoch 0).
+    A sample whose source files are broken is skipped: the next index is tried, the reason counted in
+    ``skipped`` and logged with the file; training never stops on one bad sample.
+
+    Args:
+        source: a scene source (:class:`ApolloSceneSource`).
+        edit: ``EditConfig`` fields (dict) or an ``EditConfig``; None -> no edits (the "existing data" rows).
+        seed: base seed.
+        transform: geometric transform ``(Sample, rng) -> Sample`` (default: none).
+        keep_categories: categories kept in the targets (default car, car_uncommon).
+    """
+
+    def __init__(self, source, edit: dict | EditConfig | None = None, seed: int = 0,
+                 transform: TrainTransform | None = None, keep_categories=(CATEGORY_CAR, CATEGORY_CAR_UNCOMMON),
+                 max_retries: int = 8):
+        self.source = source
+        if isinstance(edit, EditConfig) or edit is None:
+            self.edit = edit
+        else:
+            self.edit = EditConfig.from_dict(dict(edit))
+        self.seed = int(seed)
+        self.transform = transform
+        self.keep_categories = tuple(keep_categories)
+        self.max_retries = int(max_retries)
+        self.skipped: Counter[str] = Counter()
+        self.edit_stats: Counter[str] = Counter()
+
+    def __len__(self) -> int:
+        return len(self.source)
+
+    def rng(self, epoch: int, index: int) -> np.random.Generator:
+        return np.random.default_rng(np.random.SeedSequence([self.seed, int(epoch), int(index)]))
+
+    def sample(self, epoch: int, index: int) -> Sample:
+        """The augmented :class:`Sample` (numpy) of ``(epoch, index)``, before tensor conversion."""
+        rng = self.rng(epoch, index)
+        scene = self.source.scene(index)
+        result = edit_scene(scene, rng, self.edit, edits=[] if self.edit is None else None)
+        self.edit_stats.update(result.stats)
+        instances = []
+        for lab in result.labels:
+            if lab.ignore or lab.area == 0:
+                continue
+            instances.append(Instance(
+                category_id=int(lab.category), mask=lab.mask,
+                part_mask=lab.part_mask if lab.part_mask is not None and lab.part_mask.any() else None,
+                states=np.asarray(lab.states, dtype=np.uint8),
+                extra={"car_id": int(lab.car_id), "pose": [float(v) for v in np.asarray(lab.pose).reshape(-1)]
+                       if lab.pose is not None else None}))
+        sample = Sample(image=result.image, instances=instances, image_id=int(index), file_name=str(scene.image_id),
+                        ignore=scene.ignore_mask, meta={"K": scene.K, "epoch": int(epoch)})
+        if self.transform is not None:
+            sample = self.transform(sample, rng)
+        return sample
+
+    def __getitem__(self, key):
+        epoch, index = key if isinstance(key, tuple) else (0, key)
+        n = len(self)
+        for attempt in range(self.max_retries + 1):
+            i = (int(index) + attempt) % n
+            try:
+                return to_tensors(self.sample(epoch, i), keep_categories=self.keep_categories)
+            except SAMPLE_ERRORS as e:
+                reason = type(e).__name__
+                self.skipped[reason] += 1
+                log.warning("skipping sample %d (epoch %d): %s: %s", i, epoch, reason, e)
+        raise RuntimeError(f"{self.max_retries + 1} consecutive samples from index {index} failed; "
+                           f"skipped so far: {dict(self.skipped)}")
+
+
+class EpochIndexSampler(torch.utils.data.Sampler):
+    """Yields ``(epoch, index)`` so a dataset can seed each sample by its epoch without worker state.
+
+    Shuffles with a generator seeded by ``(seed, epoch)``; shards across ``num_replicas`` ranks (DDP) by
+    striding, padding to equal length. Lightning calls :meth:`set_epoch` at every epoch start.
+    """
+
+    def __init__(self, length: int, shuffle: bool = True, seed: int = 0, num_replicas: int | None = None,
+                 rank: int | None = None):
+        self.length = int(length)
+        self.shuffle = shuffle
+        self.seed = int(seed)
+        if num_replicas is None:
+            dist = torch.distributed
+            num_replicas = dist.get_world_size() if dist.is_available() and dist.is_initialized() else 1
+            rank = dist.get_rank() if dist.is_available() and dist.is_initialized() else 0
+        self.num_replicas = int(num_replicas)
+        self.rank = int(rank or 0)
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def indices(self) -> list[int]:
+        if self.shuffle:
+            g = np.random.default_rng(np.random.SeedSequence([self.seed, self.epoch, 7919]))
+            order = g.permutation(self.length).tolist()
+        else:
+            order = list(range(self.length))
+        per_rank = -(-self.length // self.num_replicas)
+        order += order[: per_rank * self.num_replicas - len(order)]
+        return order[self.rank::self.num_replicas]
+
+    def __iter__(self):
+        return iter([(self.epoch, i) for i in self.indices()])
+
+    def __len__(self) -> int:
+        return -(-self.length // self.num_replicas)
+
+
+class EvalDataset(torch.utils.data.Dataset):
+    """Tensors of a labelled dataset (e.g. :class:`datamodules.vus_coco.VUSCocoDataset`) for val/test."""
+
+    def __init__(self, dataset, size: tuple[int, int] | list[int] | None = None,
+                 keep_categories=(CATEGORY_CAR, CATEGORY_CAR_UNCOMMON)):
+        self.dataset = dataset
+        self.transform = TrainTransform(size=size, flip_prob=0.0)
+        self.keep_categories = tuple(keep_categories)
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, index: int):
+        sample = self.transform(self.dataset[index], np.random.default_rng(0))
+        return to_tensors(sample, keep_categories=self.keep_categories)

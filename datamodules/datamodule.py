@@ -1,0 +1,96 @@
+"""The LightningDataModule: plug-in train / val / test datasets chosen by Hydra (``data=<name>``).
+
+Each ``conf/data/<name>.yaml`` names dataset *factories* (``_partial_: true``) for the splits; the module
+builds them in :meth:`setup`, so nothing heavy happens at config time. Adding a dataset is one class
+(returning ``(image, target)`` pairs, see ``datamodules.sample.to_tensors``) and one YAML file.
+
+Training batches are indexed by ``(epoch, index)`` (:class:`~datamodules.augmented.EpochIndexSampler`),
+so an augmented sample depends only on ``(seed, epoch, index)``, not on the worker that makes it.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+
+import lightning as L
+import torch
+
+from datamodules.augmented import EpochIndexSampler
+from datamodules.sample import collate
+
+log = logging.getLogger(__name__)
+
+
+def _worker_init(worker_id: int) -> None:
+    # Each worker is one process editing images: keep OpenCV and numba from oversubscribing the cores.
+    import cv2
+
+    cv2.setNumThreads(1)
+    torch.set_num_threads(1)
+
+
+class VUSDataModule(L.LightningDataModule):
+    """Train / val / test dataloaders over plug-in datasets.
+
+    Args:
+        train, val, test: zero-argument factories (Hydra ``_partial_``) returning datasets; None -> no split.
+        batch_size: images per training batch (per device); eval_batch_size likewise for val/test.
+        num_workers: DataLoader worker processes (augmentation runs in them).
+        seed: shuffling seed (the augmentation seed is the train dataset's own).
+    """
+
+    def __init__(self, train: Callable | None = None, val: Callable | None = None, test: Callable | None = None,
+                 batch_size: int = 2, eval_batch_size: int = 2, num_workers: int = 0, seed: int = 0,
+                 pin_memory: bool = False, persistent_workers: bool = False, shuffle: bool = True):
+        super().__init__()
+        self.factories = {"train": train, "val": val, "test": test}
+        self.batch_size = batch_size
+        self.eval_batch_size = eval_batch_size
+        self.num_workers = num_workers
+        self.seed = seed
+        self.pin_memory = pin_memory
+        self.persistent_workers = persistent_workers and num_workers > 0
+        self.shuffle = shuffle
+        self.datasets: dict[str, torch.utils.data.Dataset] = {}
+
+    def dataset(self, split: str):
+        """Build (once) and return the dataset of a split; None when the split is not configured."""
+        if split not in self.datasets:
+            factory = self.factories.get(split)
+            if factory is None:
+                return None
+            self.datasets[split] = factory()
+            log.info("%s dataset: %d samples (%s)", split, len(self.datasets[split]),
+                     type(self.datasets[split]).__name__)
+        return self.datasets[split]
+
+    def setup(self, stage: str | None = None) -> None:
+        splits = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("test",)}
+        for split in splits.get(stage, ("train", "val", "test")):
+            self.dataset(split)
+
+    def _loader(self, dataset, batch_size: int, sampler=None) -> torch.utils.data.DataLoader:
+        return torch.utils.data.DataLoader(
+            dataset, batch_size=batch_size, sampler=sampler, shuffle=False, num_workers=self.num_workers,
+            collate_fn=collate, pin_memory=self.pin_memory, persistent_workers=self.persistent_workers,
+            worker_init_fn=_worker_init if self.num_workers > 0 else None)
+
+    def train_dataloader(self):
+        ds = self.dataset("train")
+        if ds is None:
+            raise RuntimeError("data: no train dataset configured")
+        sampler = EpochIndexSampler(len(ds), shuffle=self.shuffle, seed=self.seed)
+        if self.trainer is not None:
+            sampler.set_epoch(self.trainer.current_epoch)
+        return self._loader(ds, self.batch_size, sampler)
+
+    def val_dataloader(self):
+        ds = self.dataset("val")
+        return [] if ds is None else self._loader(ds, self.eval_batch_size)
+
+    def test_dataloader(self):
+        ds = self.dataset("test")
+        if ds is None:
+            raise RuntimeError("data: no test dataset configured")
+        return self._loader(ds, self.eval_batch_size)

@@ -1,0 +1,106 @@
+"""The labelled sample every dataset produces, and its conversion to detection tensors.
+
+Data flows one way: a dataset reads (or an edit makes) a :class:`Sample` of numpy arrays; transforms act on
+it; :func:`to_tensors` turns it into the ``(image, target)`` pair the networks take.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from augment.vocab import CATEGORY_CAR_UNCOMMON, NUM_STATES
+
+
+@dataclass
+class Instance:
+    """One labelled object.
+
+    Attributes:
+        category_id: 1 car, 2 car_uncommon, 3 person (``augment.vocab``); other datasets may use their own.
+        mask: (H, W) bool instance mask (visible pixels).
+        box: (4,) float32 ``x0, y0, x1, y1`` pixels (pixel edges: a one-pixel mask at column c spans c..c+1).
+        part_mask: (H, W) bool union of parts in a non-default state, or None (no part, all False).
+        states: (12,) uint8 state vector (``augment.vocab.STATE_ITEMS``).
+        keypoints: (17, 3) float32 COCO keypoints ``x, y, v`` for persons, else None.
+        extra: free-form fields carried to the output JSON (car_id, pose, interaction, ...).
+    """
+
+    category_id: int
+    mask: np.ndarray
+    box: np.ndarray | None = None
+    part_mask: np.ndarray | None = None
+    states: np.ndarray = field(default_factory=lambda: np.zeros(NUM_STATES, dtype=np.uint8))
+    keypoints: np.ndarray | None = None
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.box is None:
+            self.box = box_from_mask(self.mask)
+
+
+@dataclass
+class Sample:
+    """An image and its instances. ``image`` (H, W, 3) uint8 RGB; ``ignore`` optional (H, W) bool."""
+
+    image: np.ndarray
+    instances: list[Instance]
+    image_id: int = 0
+    file_name: str = ""
+    ignore: np.ndarray | None = None
+    meta: dict = field(default_factory=dict)
+
+
+def box_from_mask(mask: np.ndarray) -> np.ndarray:
+    """(4,) float32 tight ``x0, y0, x1, y1`` box of a mask in pixel-edge coordinates; zeros when empty."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    if rows.size == 0:
+        return np.zeros(4, dtype=np.float32)
+    cols = np.flatnonzero(mask.any(axis=0))
+    return np.array([cols[0], rows[0], cols[-1] + 1, rows[-1] + 1], dtype=np.float32)
+
+
+def to_tensors(sample: Sample, keep_categories: tuple[int, ...] | None = None, min_area: int = 1):
+    """``(image (3, H, W) float32 in [0, 1], target dict)`` for torchvision-style detectors.
+
+    Target keys: ``boxes`` (N, 4) float32 xyxy, ``labels`` (N,) int64, ``masks`` (N, H, W) uint8,
+    ``part_masks`` (N, H, W) uint8, ``states`` (N, 12) float32, ``image_id`` int64. Instances with fewer
+    than ``min_area`` mask pixels (e.g. cut away by a crop) and categories not in ``keep_categories`` are
+    dropped.
+    """
+    import torch
+
+    H, W = sample.image.shape[:2]
+    keep = [inst for inst in sample.instances
+            if (keep_categories is None or inst.category_id in keep_categories) and int(inst.mask.sum()) >= min_area]
+    n = len(keep)
+    masks = np.zeros((n, H, W), dtype=np.uint8)
+    parts = np.zeros((n, H, W), dtype=np.uint8)
+    for i, inst in enumerate(keep):
+        masks[i] = inst.mask
+        if inst.part_mask is not None:
+            parts[i] = inst.part_mask & inst.mask
+    target = {
+        "boxes": torch.as_tensor(np.stack([box_from_mask(m) for m in masks]) if n else np.zeros((0, 4)),
+                                 dtype=torch.float32),
+        "labels": torch.as_tensor([inst.category_id for inst in keep], dtype=torch.int64),
+        "masks": torch.from_numpy(masks),
+        "part_masks": torch.from_numpy(parts),
+        "states": torch.as_tensor(np.stack([inst.states for inst in keep]) if n else np.zeros((0, NUM_STATES)),
+                                  dtype=torch.float32),
+        "image_id": torch.tensor(int(sample.image_id), dtype=torch.int64),
+    }
+    image = torch.from_numpy(np.ascontiguousarray(sample.image.transpose(2, 0, 1))).float().div_(255.0)
+    return image, target
+
+
+def category_from_states(states: np.ndarray) -> int:
+    """2 (car_uncommon) when any state item is set, else 1 (car)."""
+    return CATEGORY_CAR_UNCOMMON if np.any(states) else 1
+
+
+def collate(batch):
+    """List of (image, target) -> (list of images, list of targets): detection batches keep sizes apart."""
+    images, targets = zip(*batch)
+    return list(images), list(targets)
