@@ -1,0 +1,227 @@
+"""VUSMaskRCNN: every head trains, frozen backbones stay frozen, per-RoI targets follow proposals, the
+transform handles part masks, initialisation from local files."""
+
+from __future__ import annotations
+
+import warnings
+
+import pytest
+import torch
+from torchvision.models.detection import MaskRCNN
+from torchvision.models.detection.backbone_utils import resnet_fpn_backbone
+from torchvision.ops import box_iou
+
+import vusnet.models.roi_heads as roi_heads_module
+from vusnet.models import LOSS_NAMES, VUSMaskRCNN
+from vusnet.models.heads import part_mask_loss
+from vusnet.models.transform import VUSTransform
+
+H, W = 96, 128
+
+
+def tiny_batch(n_images: int = 2, seed: int = 0):
+    """Images (3, H, W) in [0, 1] and targets in the DataModule contract; GT j has state item j set."""
+    g = torch.Generator().manual_seed(seed)
+    images, targets = [], []
+    boxes = torch.tensor([[8.0, 10.0, 60.0, 70.0], [64.0, 20.0, 120.0, 88.0], [2.0, 2.0, 30.0, 30.0]])
+    for i in range(n_images):
+        images.append(torch.rand(3, H, W, generator=g))
+        masks = torch.zeros(3, H, W, dtype=torch.uint8)
+        for j, b in enumerate(boxes.long()):
+            masks[j, b[1] : b[3], b[0] : b[2]] = 1
+        parts = torch.zeros_like(masks)
+        parts[1, 20:88, 64:90] = 1  # left part of the uncommon car
+        states = torch.zeros(3, 12)
+        states[0, 0] = 1.0  # common cars have the zero vector in real data; distinct rows make matching visible
+        states[1, 1] = 1.0
+        states[2, 2] = 1.0
+        targets.append({"boxes": boxes.clone(), "labels": torch.tensor([1, 2, 3]), "masks": masks,
+                        "part_masks": parts, "states": states, "image_id": i})
+    return images, targets
+
+
+def light_model(**kw) -> VUSMaskRCNN:
+    torch.manual_seed(0)
+    args = dict(backbone="resnet18", min_size=96, max_size=128, rpn_post_nms_top_n_train=200,
+                rpn_pre_nms_top_n_train=400, box_batch_size_per_image=64, rpn_batch_size_per_image=64)
+    args.update(kw)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return VUSMaskRCNN(**args)
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        dict(fusion="concat", state_head="mask_branch"),
+        dict(fusion="concat_reduce", state_head="box_branch"),
+        dict(fusion="sum", state_head="mask_branch", backbones="single_trainable"),
+    ],
+)
+def test_forward_backward_every_head(kw):
+    model = light_model(**kw).train()
+    images, targets = tiny_batch()
+    losses = model(images, targets)
+    assert set(losses) == set(LOSS_NAMES)
+    assert all(torch.isfinite(v) and v.ndim == 0 for v in losses.values())
+    sum(losses.values()).backward()
+    state_fc = model.roi_heads.state_head.fc
+    assert state_fc.weight.grad is not None and state_fc.weight.grad.abs().sum() > 0
+    part_channel = model.roi_heads.mask_predictor.mask_fcn_logits.weight.grad[3]  # channel K = 3
+    assert part_channel.abs().sum() > 0
+    assert model.rpn.head.conv[0][0].weight.shape[1] == (512 if kw["fusion"] == "concat" and "backbones" not in kw else 256)
+
+    model.eval()
+    with torch.no_grad():
+        out = model([images[0], images[1][:, :80, :100]])
+    for r, (h, w) in zip(out, [(H, W), (80, 100)]):
+        n = len(r["boxes"])
+        assert r["masks"].shape == (n, 1, h, w) and r["part_masks"].shape == (n, 1, h, w)
+        assert r["states"].shape == (n, 12) and r["scores"].shape == (n,) and r["labels"].shape == (n,)
+        if n:
+            assert 0 <= float(r["states"].min()) and float(r["states"].max()) <= 1
+            assert 0 <= float(r["part_masks"].min()) and float(r["part_masks"].max()) <= 1
+
+
+@pytest.mark.parametrize("norm", ["frozen_bn", "bn"])
+def test_frozen_backbones_and_bn_statistics_unchanged(norm):
+    model = light_model(norm=norm, backbones="two_frozen").train()
+    backbone = {k: v.clone() for k, v in model.backbone.state_dict().items()}
+    heads = {k: v.clone() for k, v in model.roi_heads.state_dict().items()}
+    assert not any(p.requires_grad for p in model.backbone.parameters())
+    assert not model.backbone.main.training and not model.backbone.aux.training
+    opt = torch.optim.SGD([p for p in model.parameters() if p.requires_grad], lr=0.01, momentum=0.9)
+    images, targets = tiny_batch()
+    for _ in range(2):
+        opt.zero_grad()
+        sum(model(images, targets).values()).backward()
+        opt.step()
+    model.train()  # a later train() call must not put frozen backbones back in training mode
+    assert not model.backbone.main.training
+    for k, v in model.backbone.state_dict().items():
+        assert torch.equal(v, backbone[k]), f"backbone tensor {k} changed"
+    if norm == "bn":
+        assert any("running_mean" in k for k in backbone)
+    changed = [k for k, v in model.roi_heads.state_dict().items() if not torch.equal(v, heads[k])]
+    assert "state_head.fc.weight" in changed and "mask_predictor.mask_fcn_logits.weight" in changed
+    feats = model.backbone(torch.rand(1, 3, 64, 64))
+    assert not any(f.requires_grad for f in feats.values())  # no autograd graph through frozen backbones
+
+
+def test_state_targets_follow_proposals(monkeypatch):
+    """Each positive RoI's state target is the state vector of the GT box it overlaps most (IoU >= 0.5)."""
+    model = light_model().train()
+    seen = {}
+    original = roi_heads_module.state_loss
+
+    def recording_state_loss(logits, gt_states, mask=None):
+        seen["gt_states"] = gt_states.detach().clone()
+        return original(logits, gt_states, mask)
+
+    def recording_pool(features, rois, image_shapes):
+        seen["rois"] = [r.detach().clone() for r in rois]
+        return pool(features, rois, image_shapes)
+
+    pool = model.roi_heads.mask_roi_pool.forward
+    monkeypatch.setattr(roi_heads_module, "state_loss", recording_state_loss)
+    monkeypatch.setattr(model.roi_heads.mask_roi_pool, "forward", recording_pool)
+    images, targets = tiny_batch()
+    model(images, targets)
+    scale = 96 / 96  # min_size equals the image height: the transform keeps the size
+    rois = seen["rois"]
+    assert sum(len(r) for r in rois) == len(seen["gt_states"]) > 4
+    row = 0
+    for r, t in zip(rois, targets):
+        gt_boxes = t["boxes"][:2] * scale  # the person (label 3) is not learnt
+        iou = box_iou(r, gt_boxes)
+        j = iou.argmax(1)
+        assert bool((iou.max(1).values >= 0.5).all())
+        assert torch.equal(seen["gt_states"][row : row + len(r)], t["states"][:2][j])
+        row += len(r)
+    # Both cars must be represented, so a swap of matched indices would be detected.
+    assert {0.0, 1.0} <= set(seen["gt_states"][:, 0].tolist())
+
+
+def test_part_mask_loss_uses_matched_uncommon_gt_only():
+    parts = torch.zeros(2, 32, 32, dtype=torch.uint8)
+    parts[1] = 1  # GT 1 (uncommon): its part covers the whole RoI; GT 0 is a common car
+    labels = torch.tensor([1, 2])
+    props = [torch.tensor([[0.0, 0.0, 32.0, 32.0], [0.0, 0.0, 32.0, 32.0]])]
+    logits = torch.stack([torch.zeros(28, 28), torch.full((28, 28), 20.0)])
+    # RoI 1 -> GT 1: confident and right; RoI 0 -> GT 0 (common) is excluded from L_part.
+    right = part_mask_loss(logits, props, [parts], [labels], [torch.tensor([0, 1])], 2, 1.0)
+    assert float(right) < 1e-6
+    # Swapped assignment: RoI 0 (logit 0) now counts against GT 1 -> log(2) per pixel.
+    swapped = part_mask_loss(logits, props, [parts], [labels], [torch.tensor([1, 0])], 2, 1.0)
+    assert float(swapped) == pytest.approx(0.6931, abs=1e-3)
+    weighted = part_mask_loss(logits, props, [parts], [labels], [torch.tensor([1, 0])], 2, 10.0)
+    assert float(weighted) == pytest.approx(6.931, abs=1e-2)  # pos_weight scales positive pixels
+    none = part_mask_loss(logits, props, [parts], [labels], [torch.tensor([0, 0])], 2, 1.0)
+    assert float(none) == 0.0
+
+
+def test_transform_resizes_part_masks_like_masks_and_pastes_back():
+    t = VUSTransform(48, 64, [0.0] * 3, [1.0] * 3)
+    images, targets = tiny_batch(1)
+    targets[0]["part_masks"] = targets[0]["masks"].clone()
+    targets[0]["part_masks"][2] = 0
+    batch, out = t(images, [dict(targets[0])])
+    m, p = out[0]["masks"], out[0]["part_masks"]
+    assert m.shape == p.shape == (3, 48, 64) and batch.image_sizes[0] == (48, 64)
+    assert torch.equal(p[:2], m[:2]) and int(p[2].sum()) == 0
+    t.eval()
+    boxes = torch.tensor([[0.0, 0.0, 32.0, 24.0]])
+    res = [{"boxes": boxes, "masks": torch.ones(1, 1, 28, 28), "part_masks": torch.ones(1, 1, 28, 28)}]
+    res = t.postprocess(res, [(48, 64)], [(H, W)])
+    assert res[0]["part_masks"].shape == (1, 1, H, W)
+    assert torch.equal(res[0]["part_masks"], res[0]["masks"])  # pasted into the doubled box
+    assert float(res[0]["part_masks"][0, 0, :40, :56].mean()) > 0.9 and float(res[0]["part_masks"][0, 0, 60:].sum()) == 0
+
+
+def test_persons_and_degenerate_boxes_are_dropped():
+    model = light_model()
+    _, targets = tiny_batch(1)
+    targets[0]["boxes"][0, 2] = targets[0]["boxes"][0, 0]  # zero width
+    t = model.prepare_targets(targets)[0]
+    assert t["labels"].tolist() == [2] and t["masks"].shape[0] == 1 and t["states"].shape == (1, 12)
+    with pytest.raises(KeyError, match="states"):
+        model.prepare_targets([{k: v for k, v in targets[0].items() if k != "states"}])
+
+
+def test_init_from_local_torchvision_and_lightning_files(tmp_path):
+    torch.manual_seed(1)
+    ref = MaskRCNN(resnet_fpn_backbone(backbone_name="resnet18", weights=None, trainable_layers=5), num_classes=91)
+    tv_file = tmp_path / "maskrcnn_r18_coco.pth"
+    torch.save(ref.state_dict(), tv_file)
+    ref_bb = ref.backbone.state_dict()
+
+    model = light_model(weights=str(tv_file))
+    for name in ("main", "aux"):
+        own = getattr(model.backbone, name).state_dict()
+        for k, v in ref_bb.items():
+            if k in own:
+                assert torch.equal(own[k], v), f"{name}.{k} not loaded"
+    # Shapes that differ (91-class predictor, 512-channel heads) stay random; the mask head's first conv
+    # has 512 inputs with concat fusion, so it is not loaded either.
+    assert not torch.equal(model.roi_heads.box_predictor.cls_score.weight[:3], ref.roi_heads.box_predictor.cls_score.weight[:3])
+
+    # A Lightning checkpoint of our own single-backbone stage initialises the auxiliary backbone.
+    stage = light_model(backbones="single_trainable")
+    ckpt = tmp_path / "pretrain_aux.ckpt"
+    torch.save({"state_dict": {f"model.{k}": v for k, v in stage.state_dict().items()}, "epoch": 3}, ckpt)
+    model = light_model(main_weights=str(tv_file), aux_weights=str(ckpt), aux_source="main")
+    fpn_key = "fpn.layer_blocks.0.0.weight"
+    assert torch.equal(model.backbone.main.state_dict()[fpn_key], ref_bb[fpn_key])
+    assert torch.equal(model.backbone.aux.state_dict()[fpn_key], stage.backbone.main.state_dict()[fpn_key])
+
+    with pytest.warns(UserWarning, match="randomly initialised"):
+        VUSMaskRCNN(backbone="resnet18", backbones="single_frozen", min_size=64, max_size=64)
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        light_model(weights=str(tmp_path / "missing.pth"))
+
+
+def test_mobilenet_light_variant_trains():
+    model = light_model(backbone="mobilenet_v3", backbones="single_trainable", norm="bn").train()
+    images, targets = tiny_batch()
+    losses = model(images, targets)
+    assert set(losses) == set(LOSS_NAMES) and all(torch.isfinite(v) for v in losses.values())

@@ -1,0 +1,142 @@
+"""RoI heads of the VUS network: box + instance mask (torchvision) + part mask + state vector.
+
+torchvision's ``RoIHeads.forward`` keeps the proposal-to-GT assignment (``matched_idxs``) local, so a head
+that needs per-RoI targets beyond boxes/masks cannot be bolted on from outside. This class overrides
+``forward`` only, reusing torchvision's sampling (``select_training_samples``), box loss, mask loss,
+post-processing and mask inference; the extra ground truth (part masks, states) follows each sampled
+proposal through :func:`vusnet.models.heads.gather_per_roi`.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+from torchvision.models.detection.roi_heads import RoIHeads, fastrcnn_loss, maskrcnn_inference, maskrcnn_loss
+
+from vusnet.models.heads import gather_per_roi, part_mask_loss, state_loss
+
+
+class VUSRoIHeads(RoIHeads):
+    """``RoIHeads`` with a (K+1)-channel mask predictor and a state head.
+
+    Extra arguments over torchvision's ``RoIHeads`` (all keyword):
+        num_classes: K, box classes including background (3: background, car, car_uncommon).
+        part_head: the mask predictor has K+1 channels and the last one is the class-agnostic dynamic-part
+            mask, trained on RoIs matched to ``uncommon_label`` only (L_part).
+        state_head: module mapping features to (P, num_states) logits, or None.
+        state_source: ``mask_branch`` (input: the mask head's conv features, the paper) or ``box_branch``
+            (input: ``state_roi_pool`` 7x7 RoIAlign features, the authors' release).
+        state_on: ``all`` (every positive RoI; common cars learn the all-zero vector) or ``uncommon``.
+        part_pos_weight: positive-pixel weight of L_part.
+
+    Training returns losses ``loss_classifier, loss_box_reg, loss_mask[, loss_part][, loss_state]``.
+    Inference adds per image ``part_masks`` (n, 1, M, M) probabilities (pasted by the transform) and
+    ``states`` (n, num_states) probabilities.
+    """
+
+    def __init__(
+        self,
+        *args,
+        num_classes: int,
+        part_head: bool = True,
+        state_head: nn.Module | None = None,
+        state_source: str = "mask_branch",
+        state_roi_pool: nn.Module | None = None,
+        state_on: str = "all",
+        part_pos_weight: float = 10.0,
+        uncommon_label: int = 2,
+        **kwargs,
+    ):
+        super().__init__(*args, **kwargs)
+        if state_source not in ("mask_branch", "box_branch"):
+            raise ValueError(f"model.state_head: expected mask_branch or box_branch, got {state_source!r}")
+        if state_on not in ("all", "uncommon"):
+            raise ValueError(f"model.state_on: expected 'all' or 'uncommon', got {state_on!r}")
+        if state_source == "box_branch" and state_head is not None and state_roi_pool is None:
+            raise ValueError("state_source=box_branch needs state_roi_pool")
+        self.num_classes = num_classes
+        self.part_head = part_head
+        self.state_head = state_head
+        self.state_source = state_source
+        self.state_roi_pool = state_roi_pool
+        self.state_on = state_on
+        self.part_pos_weight = float(part_pos_weight)
+        self.uncommon_label = uncommon_label
+
+    def _state_logits(self, features, rois, image_shapes, mask_features: Tensor) -> Tensor:
+        if self.state_source == "mask_branch":
+            return self.state_head(mask_features)
+        return self.state_head(self.state_roi_pool(features, rois, image_shapes))
+
+    def forward(
+        self,
+        features: dict[str, Tensor],
+        proposals: list[Tensor],
+        image_shapes: list[tuple[int, int]],
+        targets: list[dict[str, Tensor]] | None = None,
+    ) -> tuple[list[dict[str, Tensor]], dict[str, Tensor]]:
+        if self.training:
+            if targets is None:
+                raise ValueError("VUSRoIHeads: targets are required in training mode")
+            return [], self._forward_train(features, proposals, image_shapes, targets)
+        return self._forward_inference(features, proposals, image_shapes), {}
+
+    def _forward_train(self, features, proposals, image_shapes, targets) -> dict[str, Tensor]:
+        proposals, matched_idxs, labels, regression_targets = self.select_training_samples(proposals, targets)
+        box_features = self.box_head(self.box_roi_pool(features, proposals, image_shapes))
+        class_logits, box_regression = self.box_predictor(box_features)
+        loss_classifier, loss_box_reg = fastrcnn_loss(class_logits, box_regression, labels, regression_targets)
+        losses = {"loss_classifier": loss_classifier, "loss_box_reg": loss_box_reg}
+
+        # Positive RoIs and the GT instance each one is matched to (kept, unlike torchvision's forward).
+        pos_props, pos_idx = [], []
+        for props, lab, idx in zip(proposals, labels, matched_idxs):
+            pos = torch.where(lab > 0)[0]
+            pos_props.append(props[pos])
+            pos_idx.append(idx[pos])
+
+        mask_features = self.mask_head(self.mask_roi_pool(features, pos_props, image_shapes))
+        mask_logits = self.mask_predictor(mask_features)
+        gt_labels = [t["labels"] for t in targets]
+        losses["loss_mask"] = maskrcnn_loss(
+            mask_logits[:, : self.num_classes], pos_props, [t["masks"] for t in targets], gt_labels, pos_idx
+        )
+        if self.part_head:
+            losses["loss_part"] = part_mask_loss(
+                mask_logits[:, self.num_classes],
+                pos_props,
+                [t["part_masks"] for t in targets],
+                gt_labels,
+                pos_idx,
+                self.uncommon_label,
+                self.part_pos_weight,
+            )
+        if self.state_head is not None:
+            logits = self._state_logits(features, pos_props, image_shapes, mask_features)
+            gt_states = gather_per_roi([t["states"] for t in targets], pos_idx)
+            keep = None
+            if self.state_on == "uncommon":
+                keep = gather_per_roi(gt_labels, pos_idx) == self.uncommon_label
+            losses["loss_state"] = state_loss(logits, gt_states, keep)
+        return losses
+
+    def _forward_inference(self, features, proposals, image_shapes) -> list[dict[str, Tensor]]:
+        box_features = self.box_head(self.box_roi_pool(features, proposals, image_shapes))
+        class_logits, box_regression = self.box_predictor(box_features)
+        boxes, scores, labels = self.postprocess_detections(class_logits, box_regression, proposals, image_shapes)
+        result = [{"boxes": b, "labels": lab, "scores": s} for b, s, lab in zip(boxes, scores, labels)]
+
+        mask_features = self.mask_head(self.mask_roi_pool(features, boxes, image_shapes))
+        mask_logits = self.mask_predictor(mask_features)
+        for r, prob in zip(result, maskrcnn_inference(mask_logits[:, : self.num_classes], labels)):
+            r["masks"] = prob
+        counts = [len(b) for b in boxes]
+        if self.part_head:
+            parts = mask_logits[:, self.num_classes : self.num_classes + 1].sigmoid()
+            for r, p in zip(result, parts.split(counts, dim=0)):
+                r["part_masks"] = p
+        if self.state_head is not None:
+            states = self._state_logits(features, boxes, image_shapes, mask_features).sigmoid()
+            for r, s in zip(result, states.split(counts, dim=0)):
+                r["states"] = s
+        return result

@@ -1,0 +1,221 @@
+"""The multi-task VUS network (the paper, Sec. "Multi-Task Network for VUS Parsing").
+
+Mask R-CNN built by composition from torchvision parts: a (two-)backbone FPN, torchvision's RPN, box head
+and mask head, plus the dynamic-part mask channel and the state head (``VUSRoIHeads``). Loss (the paper's
+multi-task loss): ``L = L^p_class + L^p_reg + L^r_class + L^r_box + L^r_mask + L^r_state + L^r_part``,
+returned as ``loss_objectness, loss_rpn_box_reg, loss_classifier, loss_box_reg, loss_mask, loss_state,
+loss_part``.
+"""
+
+from __future__ import annotations
+
+import logging
+import warnings
+
+from torch import Tensor
+from torchvision.models.detection.anchor_utils import AnchorGenerator
+from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
+from torchvision.models.detection.generalized_rcnn import GeneralizedRCNN
+from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
+from torchvision.models.detection.rpn import RegionProposalNetwork, RPNHead
+from torchvision.ops import MultiScaleRoIAlign
+
+from augment.vocab import CATEGORY_CAR, CATEGORY_CAR_UNCOMMON, NUM_STATES
+from vusnet.models.backbones import build_backbones, num_fpn_levels, roi_feature_names
+from vusnet.models.heads import STATE_HEADS, BoxBranchStateHead, MaskBranchStateHead
+from vusnet.models.init import backbone_state, load_matching, load_state_dict_file, to_network_keys
+from vusnet.models.roi_heads import VUSRoIHeads
+from vusnet.models.transform import VUSTransform
+
+log = logging.getLogger(__name__)
+
+#: Loss names in the order of the paper's equation.
+LOSS_NAMES = ("loss_objectness", "loss_rpn_box_reg", "loss_classifier", "loss_box_reg", "loss_mask",
+              "loss_state", "loss_part")
+
+
+class VUSMaskRCNN(GeneralizedRCNN):
+    """Two-backbone multi-task Mask R-CNN: boxes, instance masks, dynamic-part masks, state vectors.
+
+    Every argument is a plain keyword (Hydra's ``_target_: vusnet.models.VUSMaskRCNN`` maps a config
+    onto it; the class works without any config).
+
+    Args:
+        backbone: main backbone (``resnet50`` the paper; ``resnet18``/``mobilenet_v3`` light variants).
+        aux_backbone: auxiliary backbone name (default: same as ``backbone``).
+        backbones: ``two_frozen`` (the paper) | ``single_frozen`` | ``single_trainable``.
+        fusion: ``concat`` (512 channels, the authors' release) | ``concat_reduce`` | ``sum``.
+        trainable_layers: trunk stages trained with ``single_trainable``.
+        norm: ``frozen_bn`` | ``bn`` normalisation layers of the backbones.
+        num_classes: box classes incl. background (3: background, car, car_uncommon).
+        keep_labels: GT labels the network learns; other instances (e.g. person, 3) are dropped from the
+            targets. ``None`` keeps every label (e.g. general detection pre-training on COCO).
+        part_head: add the K+1-th, class-agnostic dynamic-part mask channel (L_part).
+        state_head: ``mask_branch`` (the paper) | ``box_branch`` (the authors' release) | ``none``.
+        num_states: length of the state vector (12, ``augment.vocab.STATE_ITEMS``).
+        state_on: ``all`` positive RoIs or ``uncommon`` ones only contribute to L_state.
+        part_pos_weight: positive-pixel weight of L_part's BCE (10 in the authors' code; 1 = plain mean).
+        min_size, max_size: resize of the shorter/longer image side in pixels (torchvision's 800/1333
+            defaults double the CPU cost of 512 px images, so configs set them explicitly).
+        box_score_thresh, box_nms_thresh, box_detections_per_img: inference post-processing.
+        rpn_*/box_batch_size_per_image: torchvision's sampling settings.
+        weights: local file initialising the whole network where keys and shapes match (torchvision
+            detection checkpoint or our Lightning checkpoint).
+        main_weights, aux_weights: local files whose backbone initialises the main / auxiliary backbone
+            (applied after ``weights``). ``aux_source``: which backbone of our own checkpoint to read for
+            aux (``main`` for a single-backbone pre-training checkpoint).
+        With no file given the network stays randomly initialised and a warning says so.
+
+    Inputs: ``images`` list of (3, H, W) float in [0, 1]; ``targets`` (training) list of dicts with
+    ``boxes`` (N, 4) float32 xyxy pixels, ``labels`` (N,) int64, ``masks`` (N, H, W) uint8,
+    ``part_masks`` (N, H, W) uint8 (with ``part_head``), ``states`` (N, 12) float32 (with a state head).
+
+    Outputs: training: dict of the loss terms above. Inference: per image ``boxes`` (n, 4) xyxy pixels
+    of the input image, ``labels`` (n,), ``scores`` (n,), ``masks`` (n, 1, H, W) and ``part_masks``
+    (n, 1, H, W) probabilities in [0, 1], ``states`` (n, 12) probabilities.
+    """
+
+    def __init__(
+        self,
+        backbone: str = "resnet50",
+        backbones: str = "two_frozen",
+        fusion: str = "concat",
+        aux_backbone: str | None = None,
+        trainable_layers: int = 3,
+        norm: str = "frozen_bn",
+        num_classes: int = 3,
+        keep_labels: tuple[int, ...] | list[int] | None = (CATEGORY_CAR, CATEGORY_CAR_UNCOMMON),
+        part_head: bool = True,
+        state_head: str = "mask_branch",
+        num_states: int = NUM_STATES,
+        state_on: str = "all",
+        part_pos_weight: float = 10.0,
+        uncommon_label: int = CATEGORY_CAR_UNCOMMON,
+        min_size: int = 800,
+        max_size: int = 1333,
+        image_mean: tuple[float, float, float] = (0.485, 0.456, 0.406),
+        image_std: tuple[float, float, float] = (0.229, 0.224, 0.225),
+        rpn_pre_nms_top_n_train: int = 2000,
+        rpn_pre_nms_top_n_test: int = 1000,
+        rpn_post_nms_top_n_train: int = 2000,
+        rpn_post_nms_top_n_test: int = 1000,
+        rpn_batch_size_per_image: int = 256,
+        box_batch_size_per_image: int = 512,
+        box_score_thresh: float = 0.05,
+        box_nms_thresh: float = 0.5,
+        box_detections_per_img: int = 100,
+        weights: str | None = None,
+        main_weights: str | None = None,
+        aux_weights: str | None = None,
+        aux_source: str = "aux",
+    ):
+        if state_head not in STATE_HEADS:
+            raise ValueError(f"model.state_head: expected one of {STATE_HEADS}, got {state_head!r}")
+        feats = build_backbones(backbone, backbones, fusion, aux_backbone, trainable_layers, norm)
+        c = feats.out_channels
+        levels = num_fpn_levels(backbone)
+        roi_names = roi_feature_names(backbone)
+        if levels == 5:  # ResNet-FPN: one anchor size per level (torchvision's Mask R-CNN)
+            anchors = AnchorGenerator(((32,), (64,), (128,), (256,), (512,)), ((0.5, 1.0, 2.0),) * 5)
+        else:  # MobileNetV3-FPN: all sizes on every level (torchvision's mobilenet detectors)
+            anchors = AnchorGenerator(((32, 64, 128, 256, 512),) * levels, ((0.5, 1.0, 2.0),) * levels)
+        rpn = RegionProposalNetwork(
+            anchors,
+            RPNHead(c, anchors.num_anchors_per_location()[0]),
+            fg_iou_thresh=0.7,
+            bg_iou_thresh=0.3,
+            batch_size_per_image=rpn_batch_size_per_image,
+            positive_fraction=0.5,
+            pre_nms_top_n={"training": rpn_pre_nms_top_n_train, "testing": rpn_pre_nms_top_n_test},
+            post_nms_top_n={"training": rpn_post_nms_top_n_train, "testing": rpn_post_nms_top_n_test},
+            nms_thresh=0.7,
+        )
+        box_roi_pool = MultiScaleRoIAlign(roi_names, output_size=7, sampling_ratio=2)
+        mask_roi_pool = MultiScaleRoIAlign(roi_names, output_size=14, sampling_ratio=2)
+        mask_channels = num_classes + 1 if part_head else num_classes
+        state_module, state_pool, state_source = None, None, "mask_branch"
+        if state_head == "mask_branch":
+            state_module = MaskBranchStateHead(256, 14, num_states)
+        elif state_head == "box_branch":
+            state_module = BoxBranchStateHead(c, 7, 1024, num_states)
+            state_pool = MultiScaleRoIAlign(roi_names, output_size=7, sampling_ratio=2)
+            state_source = "box_branch"
+        roi_heads = VUSRoIHeads(
+            box_roi_pool,
+            TwoMLPHead(c * 7 * 7, 1024),
+            FastRCNNPredictor(1024, num_classes),
+            0.5,  # fg_iou_thresh
+            0.5,  # bg_iou_thresh
+            box_batch_size_per_image,
+            0.25,  # positive_fraction
+            None,  # bbox_reg_weights
+            box_score_thresh,
+            box_nms_thresh,
+            box_detections_per_img,
+            mask_roi_pool=mask_roi_pool,
+            mask_head=MaskRCNNHeads(c, [256, 256, 256, 256], 1),
+            mask_predictor=MaskRCNNPredictor(256, 256, mask_channels),
+            num_classes=num_classes,
+            part_head=part_head,
+            state_head=state_module,
+            state_source=state_source,
+            state_roi_pool=state_pool,
+            state_on=state_on,
+            part_pos_weight=part_pos_weight,
+            uncommon_label=uncommon_label,
+        )
+        transform = VUSTransform(min_size, max_size, list(image_mean), list(image_std))
+        super().__init__(feats, rpn, roi_heads, transform)
+        self.keep_labels = None if keep_labels is None else tuple(int(x) for x in keep_labels)
+        self.part_head = part_head
+        self.state_head_kind = state_head
+        self.num_states = num_states
+        self.initialise(weights, main_weights, aux_weights, aux_source)
+
+    @property
+    def has_aux(self) -> bool:
+        return hasattr(self.backbone, "aux")
+
+    def initialise(self, weights=None, main_weights=None, aux_weights=None, aux_source: str = "aux") -> None:
+        """Load local weight files (see the class docstring); warn when the network stays random."""
+        if weights:
+            load_matching(self, to_network_keys(load_state_dict_file(weights), self.has_aux), f"weights={weights}")
+        if main_weights:
+            sd = backbone_state(load_state_dict_file(main_weights), "main")
+            load_matching(self.backbone.main, sd, f"main_weights={main_weights}")
+        if aux_weights:
+            if not self.has_aux:
+                raise ValueError("model.aux_weights given but model.backbones is single_*: there is no auxiliary backbone")
+            sd = backbone_state(load_state_dict_file(aux_weights), aux_source)
+            load_matching(self.backbone.aux, sd, f"aux_weights={aux_weights}")
+        if not (weights or main_weights or aux_weights):
+            msg = ("VUSMaskRCNN: no weights, main_weights or aux_weights file given; the network is randomly "
+                   "initialised (frozen random backbones give weak features: pre-train or pass local weights)")
+            log.warning(msg)
+            warnings.warn(msg, stacklevel=3)
+
+    def prepare_targets(self, targets: list[dict[str, Tensor]]) -> list[dict[str, Tensor]]:
+        """Drop instances the network does not learn (labels outside ``keep_labels``, e.g. persons) and
+        degenerate boxes (zero width or height); check the keys the enabled heads need."""
+        out = []
+        need = ["boxes", "labels", "masks"] + (["part_masks"] if self.part_head else [])
+        need += ["states"] if self.state_head_kind != "none" else []
+        for i, t in enumerate(targets):
+            missing = [k for k in need if k not in t]
+            if missing:
+                raise KeyError(f"targets[{i}] lacks {missing}; the enabled heads need {need}")
+            boxes = t["boxes"]
+            keep = (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])
+            if self.keep_labels is not None:
+                lab = t["labels"]
+                keep &= sum((lab == c for c in self.keep_labels), start=lab.new_zeros(lab.shape, dtype=bool))
+            n = len(boxes)
+            t = {k: (v[keep] if isinstance(v, Tensor) and v.dim() > 0 and len(v) == n and k in
+                     ("boxes", "labels", "masks", "part_masks", "states") else v) for k, v in t.items()}
+            out.append(t)
+        return out
+
+    def forward(self, images: list[Tensor], targets: list[dict[str, Tensor]] | None = None):
+        if targets is not None:
+            targets = self.prepare_targets(targets)
+        return super().forward(images, targets)
