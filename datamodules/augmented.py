@@ -209,18 +209,100 @@ class EpochIndexSampler(torch.utils.data.Sampler):
         return -(-self.length // self.num_replicas)
 
 
-class EvalDataset(torch.utils.data.Dataset):
-    """Tensors of a labelled dataset (e.g. :class:`datamodules.vus_coco.VUSCocoDataset`) for val/test."""
+class LabelledDataset(torch.utils.data.Dataset):
+    """Tensors of a dataset of ready-made labelled :class:`Sample` objects (VUS COCO, COCO, Cityscapes...).
 
-    def __init__(self, dataset, size: tuple[int, int] | list[int] | None = None,
+    Args:
+        dataset: indexable of :class:`Sample`.
+        size: ``(width, height)`` to resize to, or None.
+        flip_prob: horizontal flip probability (training only; states swap left/right).
+        seed: seed of the flips, drawn per ``(seed, epoch, index)`` like :class:`AugmentedDataset`.
+        category_map: ``{dataset category id: label}`` applied before filtering (e.g. COCO's 80 classes to
+            1..80 for the auxiliary pre-training); None keeps the ids.
+        keep_categories: labels kept in the targets; None keeps all.
+    """
+
+    def __init__(self, dataset, size: tuple[int, int] | list[int] | None = None, flip_prob: float = 0.0,
+                 seed: int = 0, category_map: dict | None = None,
                  keep_categories=(CATEGORY_CAR, CATEGORY_CAR_UNCOMMON)):
         self.dataset = dataset
-        self.transform = TrainTransform(size=size, flip_prob=0.0)
-        self.keep_categories = tuple(keep_categories)
+        self.transform = TrainTransform(size=size, flip_prob=flip_prob)
+        self.seed = int(seed)
+        self.category_map = None if category_map is None else {int(k): int(v) for k, v in category_map.items()}
+        self.keep_categories = None if keep_categories is None else tuple(keep_categories)
 
     def __len__(self) -> int:
         return len(self.dataset)
 
-    def __getitem__(self, index: int):
-        sample = self.transform(self.dataset[index], np.random.default_rng(0))
-        return to_tensors(sample, keep_categories=self.keep_categories)
+    def __getitem__(self, key):
+        epoch, index = key if isinstance(key, tuple) else (0, key)
+        sample = self.dataset[index]
+        if self.category_map is not None:
+            for inst in sample.instances:
+                inst.category_id = self.category_map.get(inst.category_id, -1)
+        rng = np.random.default_rng(np.random.SeedSequence([self.seed, int(epoch), int(index)]))
+        return to_tensors(self.transform(sample, rng), keep_categories=self.keep_categories)
+
+
+#: Validation/test wrapper: no flips.
+EvalDataset = LabelledDataset
+
+
+def synthetic_world(settings: dict, cache_root: str | Path | None = None) -> Path:
+    """Build (once, cached by its settings) the built-in synthetic world and return its root."""
+    from datamodules.synthetic import ensure_world
+
+    kwargs = {} if cache_root is None else {"cache_root": Path(cache_root)}
+    return Path(ensure_world(dict(settings), **kwargs))
+
+
+class SyntheticSceneSource(ApolloSceneSource):
+    """:class:`ApolloSceneSource` over the built-in synthetic world, built on first use into the cache."""
+
+    def __init__(self, world: dict, split: str = "train", size=None, max_images: int | None = None,
+                 cache_root: str | Path | None = None):
+        root = synthetic_world(world, cache_root)
+        super().__init__(root, split=split, parts_dir=root / "parts", size=size, max_images=max_images)
+
+
+def synthetic_test_set(world: dict, size=None, cache_root: str | Path | None = None):
+    """The synthetic world's VUS-format test split (3D-rendered uncommon states) as an :class:`EvalDataset`."""
+    from datamodules.vus_coco import VUSCocoDataset
+
+    root = synthetic_world(world, cache_root)
+    return EvalDataset(VUSCocoDataset(root / "vus_test.json"), size=size)
+
+
+def vus_coco_set(ann_file: str | Path, image_root: str | Path | None = None, size=None):
+    """A VUS-format (or authors' release format) COCO file as an :class:`EvalDataset`."""
+    from datamodules.vus_coco import VUSCocoDataset
+
+    return EvalDataset(VUSCocoDataset(ann_file, image_root), size=size)
+
+
+def coco_set(ann_file: str | Path, image_root: str | Path | None = None, size=None, flip_prob: float = 0.0,
+             seed: int = 0, contiguous: bool = True):
+    """A general COCO instance-segmentation file (the auxiliary backbone's pre-training); categories are
+    mapped to 1..C in id order when ``contiguous``."""
+    from datamodules.vus_coco import VUSCocoDataset
+
+    ds = VUSCocoDataset(ann_file, image_root)
+    ids = sorted(int(c["id"]) for c in ds.categories)
+    cmap = {cid: i + 1 for i, cid in enumerate(ids)} if contiguous else None
+    return LabelledDataset(ds, size=size, flip_prob=flip_prob, seed=seed, category_map=cmap, keep_categories=None)
+
+
+def instance_png_set(kind: str, root: str | Path, split: str, size=None, flip_prob: float = 0.0, seed: int = 0,
+                     holdout: str | None = None, holdout_fraction: float = 0.2):
+    """Cityscapes (``kind=cityscapes``) or KITTI (``kind=kitti``) car instances as a :class:`LabelledDataset`.
+
+    ``holdout`` = ``train`` | ``val`` splits a folder that has no separate validation set (KITTI's labelled
+    ``training``) by index: the last ``holdout_fraction`` of the images is the validation part.
+    """
+    from datamodules.instance_png import CityscapesCars, KittiInstanceCars
+
+    ds = CityscapesCars(root, split) if kind == "cityscapes" else KittiInstanceCars(root, split)
+    if holdout is not None:
+        cut = int(round(len(ds) * (1.0 - holdout_fraction)))
+        ds.images = ds.images[:cut] if holdout == "train" else ds.images[cut:]
+    return LabelledDataset(ds, size=size, flip_prob=flip_prob, seed=seed)

@@ -38,12 +38,16 @@ class VUSDataModule(L.LightningDataModule):
         batch_size: images per training batch (per device); eval_batch_size likewise for val/test.
         num_workers: DataLoader worker processes (augmentation runs in them).
         seed: shuffling seed (the augmentation seed is the train dataset's own).
+        settings: other keys of the data config (kept for reference; the factories already hold them).
     """
 
     def __init__(self, train: Callable | None = None, val: Callable | None = None, test: Callable | None = None,
                  batch_size: int = 2, eval_batch_size: int = 2, num_workers: int = 0, seed: int = 0,
-                 pin_memory: bool = False, persistent_workers: bool = False, shuffle: bool = True):
+                 pin_memory: bool = False, persistent_workers: bool = False, shuffle: bool = True,
+                 **settings):
         super().__init__()
+        # Free-form dataset settings the split factories refer to by interpolation (world, image_size...).
+        self.settings = settings
         self.factories = {"train": train, "val": val, "test": test}
         self.batch_size = batch_size
         self.eval_batch_size = eval_batch_size

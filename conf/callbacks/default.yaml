@@ -1,0 +1,26 @@
+# last.ckpt every `every_n_train_steps` steps (a killed run loses at most that many), one checkpoint per
+# epoch, and the best by the optimised metric.
+step_checkpoint:
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  dirpath: ${paths.output_dir}/checkpoints
+  every_n_train_steps: 50
+  save_top_k: 0
+  save_last: true
+epoch_checkpoint:
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  dirpath: ${paths.output_dir}/checkpoints
+  filename: "epoch{epoch:03d}"
+  auto_insert_metric_name: false
+  every_n_epochs: 1
+  save_top_k: -1
+best_checkpoint:
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  dirpath: ${paths.output_dir}/checkpoints
+  filename: "best"
+  monitor: ${optimized_metric}
+  mode: max
+  save_top_k: 1
+  enable_version_counter: false
+lr_monitor:
+  _target_: lightning.pytorch.callbacks.LearningRateMonitor
+  logging_interval: step

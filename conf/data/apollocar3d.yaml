@@ -1,0 +1,30 @@
+# A real ApolloCar3D tree (or any tree in its format), edited on the fly. Part annotations per model come
+# from `vusnet-parts annotate` (default <root>/parts). Set the root with data.root=... or APOLLOCAR3D_ROOT.
+# Validation/test: the synthetic world's 3D-rendered uncommon states, unless data.val / data.test are
+# pointed at VUS-format files (see data/vus.yaml).
+defaults:
+  - eval/synthetic@_here_
+  - _self_
+_target_: datamodules.datamodule.VUSDataModule
+batch_size: 2
+eval_batch_size: 2
+num_workers: 2
+seed: ${seed}
+root: ${oc.env:APOLLOCAR3D_ROOT,???}
+parts_dir: ${data.root}/parts
+image_size: [846, 677]
+train:
+  _target_: datamodules.augmented.AugmentedDataset
+  _partial_: true
+  seed: ${seed}
+  edit: ${augment.edit}
+  source:
+    _target_: datamodules.augmented.ApolloSceneSource
+    root: ${data.root}
+    split: train
+    parts_dir: ${data.parts_dir}
+    size: ${data.image_size}
+    max_images: null
+  transform:
+    _target_: datamodules.transforms.TrainTransform
+    flip_prob: 0.0
