@@ -1,0 +1,197 @@
+"""VUS editing (augment.edit): geometry of eqs. 1-2, KNN blending (eqs. 3-4), zero-angle identity, labels,
+determinism, compositing and the awkward cases (truncated, occluded, behind the camera, tiny)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from augment.camera import backproject, model_to_camera, pose_to_rt, project
+from augment.edit import (CarEdit, EditConfig, PartMotion, bbox_from_mask, car_stats, edit_scene, knn_fill,
+                          model_data, render_scene)
+from augment.edit.scene import PART_INDEX
+from augment.vocab import CATEGORY_CAR, CATEGORY_CAR_UNCOMMON, STATE_INDEX
+from tests.edit_scenes import make_scene, pose_front_left
+
+DOOR_OPEN = (PartMotion("door_fl", np.deg2rad(55.0)),)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    # front-left view: the opened door shows its outer (warped) side
+    return make_scene([pose_front_left(heading=2.0, z=8.0)])
+
+
+def _door_pixels(scene, raster, car=0):
+    data = model_data(scene.cars[car])
+    own = (raster.mesh_id == car) & (raster.face_id >= 0)
+    sel = np.zeros_like(own)
+    sel[own] = data.face_part[raster.face_id[own]] == PART_INDEX["door_fl"]
+    return sel
+
+
+def test_eq1_then_projection_returns_the_pixel(scene):
+    raster = render_scene(scene)
+    rows, cols = np.nonzero(_door_pixels(scene, raster))
+    assert rows.size > 200
+    uv = np.stack([cols, rows], 1).astype(np.float64)
+    R_g, t_g = pose_to_rt(scene.cars[0].pose)
+    P = backproject(uv, raster.depth[rows, cols].astype(np.float64), scene.K, R_g, t_g)  # model frame
+    uv2, _ = project(model_to_camera(P, scene.cars[0].pose), scene.K)
+    # float32 depth of the z-buffer bounds the round trip
+    assert np.abs(uv2 - uv).max() < 1e-3
+    # and the points lie on the door: within the door faces' model-frame box
+    door = model_data(scene.cars[0]).vertices[model_data(scene.cars[0]).faces[scene.cars[0].parts.parts["door_fl"].faces]]
+    lo, hi = door.reshape(-1, 3).min(0) - 1e-3, door.reshape(-1, 3).max(0) + 1e-3
+    assert np.all((P >= lo) & (P <= hi))
+
+
+def test_knn_fill_weights_match_eqs_3_4():
+    rng = np.random.default_rng(3)
+    valid = rng.uniform(0, 20, size=(40, 2))
+    vals = rng.uniform(0, 255, size=(40, 3))
+    hole = np.array([[10.0, 10.0]])
+    got = knn_fill(valid, vals, hole)[0]
+    d = np.linalg.norm(valid - hole, axis=1)
+    order = np.argsort(d)
+    d_max = d[order[8]]  # (K+1)-th nearest, K = 8
+    w = (1 - d[order[:8]] ** 2 / d_max ** 2) ** 2
+    w /= w.sum()
+    np.testing.assert_allclose(got, w @ vals[order[:8]], rtol=1e-5)
+    # a constant field stays constant, with fewer than K+1 valued pixels too
+    np.testing.assert_allclose(knn_fill(valid[:3], np.full((3, 3), 7.0), rng.uniform(0, 20, (5, 2))), 7.0, rtol=1e-6)
+    assert knn_fill(valid[:0], vals[:0], hole).shape == (1, 3)
+
+
+@pytest.mark.parametrize("warp", ["inverse", "forward_knn"])
+def test_zero_angle_edit_leaves_image_unchanged(scene, warp):
+    edit = CarEdit(0, (PartMotion("door_fl", 0.0),))
+    res = edit_scene(scene, np.random.default_rng(0), EditConfig(warp=warp), edits=[edit])
+    diff = np.abs(res.image.astype(int) - scene.image.astype(int))
+    door = _door_pixels(scene, render_scene(scene))
+    if warp == "inverse":
+        assert diff.max() <= 1
+    else:  # splat + KNN + bilateral filter: small changes inside the part only
+        assert diff[door].mean() < 3.0
+        assert diff[~door].max() == 0
+
+
+@pytest.mark.parametrize("warp", ["inverse", "forward_knn"])
+def test_opened_door_labels_agree_with_pixels(scene, warp):
+    res = edit_scene(scene, np.random.default_rng(0), EditConfig(warp=warp), edits=[CarEdit(0, DOOR_OPEN)])
+    (lab,) = res.labels
+    assert lab.category == CATEGORY_CAR_UNCOMMON
+    assert lab.states[STATE_INDEX["door_fl_open"]] == 1 and lab.states.sum() == 1
+    assert lab.bbox == bbox_from_mask(lab.mask) and lab.area == lab.mask.sum()
+    # the part mask is visible pixels of the car
+    assert lab.part_mask.sum() > 100 and not (lab.part_mask & ~lab.mask).any()
+    # every changed pixel belongs to the edited car's new silhouette; nothing else moved
+    changed = np.any(res.image != scene.image, axis=2)
+    assert changed.sum() > 200
+    assert not (changed & ~lab.mask).any()
+    # the opened door moved: its pixels now lie where body or background was
+    assert (lab.part_mask & ~_door_pixels(scene, render_scene(scene))).sum() > 100
+
+
+def test_same_seed_same_edit(scene):
+    cfg = EditConfig(p_edit=1.0, p_lights=0.5)
+    a = edit_scene(scene, np.random.default_rng(7), cfg)
+    b = edit_scene(scene, np.random.default_rng(7), cfg)
+    assert a.edits == b.edits and a.edits
+    np.testing.assert_array_equal(a.image, b.image)
+    for la, lb in zip(a.labels, b.labels):
+        np.testing.assert_array_equal(la.mask, lb.mask)
+        np.testing.assert_array_equal(la.part_mask, lb.part_mask)
+        np.testing.assert_array_equal(la.states, lb.states)
+    drawn = {tuple(edit_scene(scene, np.random.default_rng(s), cfg).edits[0].motions) for s in range(6)}
+    assert len(drawn) > 1
+
+
+def test_car_in_front_stays_in_front_and_open_part_covers_car_behind():
+    # car 0 edited; car 1 nearer and partly in front of car 0's door; car 2 behind car 0's door swing
+    near = pose_front_left(heading=0.9, z=6.0, x=-2.6)
+    scene = make_scene([pose_front_left(heading=0.9, z=9.0), near, pose_front_left(heading=0.9, z=14.0, x=-3.5)])
+    before = render_scene(scene)
+    res = edit_scene(scene, np.random.default_rng(0), EditConfig(), edits=[CarEdit(0, DOOR_OPEN)])
+    front_car = before.mesh_id == 1
+    assert front_car.sum() > 100
+    np.testing.assert_array_equal(res.image[front_car], scene.image[front_car])
+    lab = {l.car_index: l for l in res.labels}
+    assert lab[1].category == CATEGORY_CAR and lab[1].states.sum() == 0
+    np.testing.assert_array_equal(lab[1].mask, front_car)
+    # instance masks partition the image: no pixel in two cars
+    total = sum(l.mask.astype(int) for l in res.labels)
+    assert total.max() == 1
+    # pixels car 0 took from car 2 (the door swinging over it) left car 2's mask
+    took = lab[0].mask & (before.mesh_id == 2)
+    assert not (took & lab[2].mask).any()
+
+
+@pytest.mark.parametrize("warp", ["inverse", "forward_knn"])
+def test_awkward_cars_do_not_crash(warp):
+    poses = [
+        pose_front_left(heading=0.9, z=7.0, x=-5.0),   # partly outside the image (left border)
+        pose_front_left(heading=-0.9, z=9.0, x=2.0),   # door_fl on the far side: fully occluded part
+        np.array([0.0, 0.9, np.pi, 0.0, 1.0, -6.0]),   # behind the camera
+        np.array([0.0, 0.9, np.pi, 0.0, 1.0, 0.5]),    # crossing the camera plane
+        pose_front_left(heading=0.9, z=300.0, x=3.0),  # tiny
+    ]
+    scene = make_scene(poses)
+    edits = [CarEdit(i, DOOR_OPEN, ("alarm",)) for i in range(len(poses))]
+    res = edit_scene(scene, np.random.default_rng(0), EditConfig(warp=warp), edits=edits)
+    assert res.image.shape == scene.image.shape
+    for l in res.labels:
+        assert l.bbox == bbox_from_mask(l.mask)
+        assert not (l.part_mask & ~l.mask).any()
+    assert 2 not in {l.car_index for l in res.labels}  # behind the camera: not in the image
+    # the sampler skips them with counted reasons
+    res = edit_scene(scene, np.random.default_rng(0), EditConfig(p_edit=1.0))
+    assert res.stats["behind_camera"] == 1
+    assert res.stats["truncated"] >= 2  # left border, crossing the camera plane
+    assert res.stats["too_small"] == 1
+
+
+def test_lights_recolour_lamps_with_glow():
+    scene = make_scene([pose_front_left(heading=0.9, z=7.0)])  # rear-left view: taillights visible
+    raster = render_scene(scene)
+    data = model_data(scene.cars[0])
+    own = raster.face_id >= 0
+    fp = np.full(raster.face_id.shape, -2)
+    fp[own] = data.face_part[raster.face_id[own]]
+    lamps = np.isin(fp, [PART_INDEX["taillight_left"], PART_INDEX["taillight_right"]])
+    assert lamps.sum() > 20
+    stop = edit_scene(scene, np.random.default_rng(0), EditConfig(), edits=[CarEdit(0, (), ("taillight_stop",))])
+    hazard = edit_scene(scene, np.random.default_rng(0), EditConfig(), edits=[CarEdit(0, (), ("alarm",))])
+    r, g, b = stop.image[lamps].astype(float).mean(0)
+    assert r > 180 and r > 2.5 * g
+    r, g, b = hazard.image[lamps].astype(float).mean(0)
+    assert r > 180 and 0.35 * r < g < 0.85 * r and b < 0.5 * g  # amber
+    # glow: pixels around the lamps brighten too, not only the lamp
+    ring = np.zeros_like(lamps)
+    ys, xs = np.nonzero(lamps)
+    ring[max(0, ys.min() - 4):ys.max() + 5, max(0, xs.min() - 4):xs.max() + 5] = True
+    ring &= ~lamps
+    assert (stop.image[ring].astype(int).sum(1) > scene.image[ring].astype(int).sum(1)).mean() > 0.5
+    (lab,) = stop.labels
+    assert lab.category == CATEGORY_CAR_UNCOMMON and lab.states[STATE_INDEX["taillight_stop"]] == 1
+    assert (lab.part_mask == (lamps & lab.mask)).all()
+
+
+def test_reverse_side_opening_and_envmap():
+    # rear-left view: the opened door swings towards the camera showing its inside
+    scene = make_scene([pose_front_left(heading=0.3, z=8.0)])
+    motion = (PartMotion("door_fl", np.deg2rad(55.0)),)
+    on = edit_scene(scene, np.random.default_rng(0), EditConfig(envmap="image"), edits=[CarEdit(0, motion)])
+    off = edit_scene(scene, np.random.default_rng(0), EditConfig(envmap="none"), edits=[CarEdit(0, motion)])
+    (lab,) = on.labels
+    closed = render_scene(scene).mesh_id == 0
+    # the door sticks out of the closed silhouette, over the background
+    assert (lab.mask & ~closed).sum() > 300
+    # the revealed opening is interior gray (the paper's fill)
+    gray = np.all(on.image == EditConfig().gray, axis=2)
+    assert (gray & closed & ~lab.part_mask).sum() > 50
+    assert on.env_map is not None and on.env_map.sh.shape == (9, 3)
+    diff = np.any(on.image != off.image, axis=2)
+    assert diff.sum() > 30  # the reverse side differs: shaded vs flat
+    vals = off.image[diff].reshape(-1, 3)
+    assert len(np.unique(vals, axis=0)) <= 3  # flat colour (one per part)
