@@ -1,0 +1,473 @@
+"""Build the synthetic world on disk (see the package docstring for the layout)."""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import logging
+import os
+import shutil
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from augment.camera import APOLLO_CAMERA_5, APOLLO_IMAGE_SIZE, scale_intrinsics
+from augment.parts import PartAnnotation, load_parts, save_parts
+from augment.raster import rasterize
+from augment.camera import model_to_camera
+from augment.vocab import CATEGORIES, CATEGORY_CAR, CATEGORY_CAR_UNCOMMON, PART_OPEN_STATE
+from datamodules.apollo_models import APOLLO_CAR_MODELS
+from datamodules.apollocar3d import CarModel, CarPose, load_car_model, read_image, save_car_model, save_car_poses
+from datamodules.synthetic.cars import BODY_KINDS, make_car, real_model_materials
+from datamodules.synthetic.poses import PoseDistribution, load_real_poses
+from datamodules.synthetic.render import CarAsset, CarInstance, RenderResult, Scene, render_scene
+from datamodules.synthetic.scene import sample_scene, sample_states
+
+log = logging.getLogger(__name__)
+
+#: Bumped when the output of the same settings changes (part of the cache key).
+WORLD_FORMAT_VERSION = 1
+
+_SPLIT_CODE = {"train": 0, "test": 1, "paired": 2}
+
+
+@dataclass
+class WorldSettings:
+    """Everything the world depends on (the cache key hashes all of it).
+
+    ``resolution`` is (W, H); the default is 1/4 of ApolloCar3D's 3384 x 2710.
+    ``models_dir``/``parts_dir``: real ApolloCar3D model JSONs and their ``vusnet-parts/1`` annotations
+    (``<parts_dir>/<model>.json``; models without one are rendered but never in an uncommon state).
+    ``poses_dir``: real car_poses files, used as they are (image i takes file ``i mod n``).
+    ``backgrounds_dir``: photos (jpg/png) used as backgrounds instead of the procedural street.
+    """
+
+    num_images: int = 200
+    num_test_images: int = 50
+    seed: int = 0
+    resolution: tuple[int, int] = (846, 677)
+    val_fraction: float = 0.1
+    num_models: int = 12
+    uncommon_fraction: float = 0.5
+    cars_per_image: tuple[int, int] = (2, 7)
+    min_area: int = 64
+    jpeg_quality: int = 95
+    paired: bool = False
+    num_pairs: int | None = None  # default: num_test_images
+    models_dir: str | None = None
+    parts_dir: str | None = None
+    poses_dir: str | None = None
+    backgrounds_dir: str | None = None
+    workers: int = 2
+    pose_distribution: dict = field(default_factory=dict)  # PoseDistribution overrides
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "WorldSettings":
+        known = set(cls.__dataclass_fields__)
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown synthetic world settings {sorted(unknown)} (expected some of {sorted(known)})")
+        d = dict(d)
+        for key in ("resolution", "cars_per_image"):
+            if key in d and d[key] is not None:
+                v = d[key]
+                if isinstance(v, str):
+                    v = [int(x) for x in v.replace("x", ",").split(",")]
+                v = tuple(int(x) for x in v)
+                if len(v) != 2:
+                    raise ValueError(f"setting {key!r} must be two integers, got {d[key]!r}")
+                d[key] = v
+        for key in ("models_dir", "parts_dir", "poses_dir", "backgrounds_dir"):
+            if d.get(key) is not None:
+                d[key] = str(d[key])
+        d["pose_distribution"] = dict(d.get("pose_distribution") or {})
+        return cls(**d)
+
+    def cache_key(self) -> str:
+        d = asdict(self)
+        d.pop("workers")  # output does not depend on the number of processes
+        d["format"] = WORLD_FORMAT_VERSION
+        return hashlib.sha256(json.dumps(d, sort_keys=True, default=list).encode()).hexdigest()[:20]
+
+
+# ----------------------------------------------------------------------------------------------- assets
+
+
+@dataclass
+class _Assets:
+    assets: list[CarAsset]
+    stateful: list[bool]
+    names: dict[int, str]
+    types: dict[int, str]
+    sources: dict[int, Path | None]  # model file to copy (real models) or None (written from the mesh)
+
+
+def _make_assets(s: WorldSettings) -> _Assets:
+    assets, stateful, names, types, sources = [], [], {}, {}, {}
+    if s.models_dir:
+        name_to_id = {name: i for i, (name, _) in APOLLO_CAR_MODELS.items()}
+        files = sorted(Path(s.models_dir).glob("*.json"))
+        if not files:
+            raise FileNotFoundError(f"{s.models_dir}: models_dir holds no car model *.json files")
+        next_id = 1000
+        for f in files:
+            model = load_car_model(f)
+            car_id = name_to_id.get(model.name)
+            if car_id is None:
+                car_id, next_id = next_id, next_id + 1
+            parts = None
+            if s.parts_dir and (Path(s.parts_dir) / f"{model.name}.json").is_file():
+                parts = load_parts(Path(s.parts_dir) / f"{model.name}.json", num_faces=len(model.faces))
+            ann = parts or PartAnnotation(model=model.name, frame={}, parts={})
+            assets.append(CarAsset(car_id, model, ann, real_model_materials(model, parts)))
+            stateful.append(parts is not None and bool(parts.parts))
+            names[car_id], types[car_id], sources[car_id] = model.name, model.car_type, f
+    else:
+        rng = np.random.default_rng(np.random.SeedSequence([s.seed, 99]))
+        for i in range(s.num_models):
+            kind = BODY_KINDS[i % len(BODY_KINDS)]
+            name = f"synth-{kind}-{i:02d}"
+            car = make_car(kind, rng, name)
+            assets.append(CarAsset(i, car.model, car.parts, car.materials))
+            stateful.append(True)
+            names[i], types[i], sources[i] = name, car.model.car_type, None
+    return _Assets(assets, stateful, names, types, sources)
+
+
+def _backgrounds(s: WorldSettings) -> list[Path]:
+    if not s.backgrounds_dir:
+        return []
+    files = sorted(p for p in Path(s.backgrounds_dir).iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png"))
+    if not files:
+        raise FileNotFoundError(f"{s.backgrounds_dir}: backgrounds_dir holds no .jpg/.png photos")
+    return files
+
+
+# ------------------------------------------------------------------------------------------------ scenes
+
+
+_WORKER: dict = {}
+
+
+def _init_worker(settings: WorldSettings):
+    _WORKER["s"] = settings
+    _WORKER["assets"] = _make_assets(settings)
+    _WORKER["real_poses"] = load_real_poses(settings.poses_dir) if settings.poses_dir else None
+    _WORKER["backgrounds"] = _backgrounds(settings)
+
+
+def _scene_for(split: str, index: int) -> Scene:
+    s: WorldSettings = _WORKER["s"]
+    A: _Assets = _WORKER["assets"]
+    rng = np.random.default_rng(np.random.SeedSequence([s.seed, _SPLIT_CODE[split], index]))
+    W, H = s.resolution
+    K = scale_intrinsics(APOLLO_CAMERA_5, APOLLO_IMAGE_SIZE, (W, H))
+    real = _WORKER["real_poses"]
+    poses = real[index % len(real)] if real else None
+    bgs = _WORKER["backgrounds"]
+    bg = None
+    if bgs:
+        bg = cv2.resize(read_image(bgs[int(rng.integers(len(bgs)))]), (W, H), interpolation=cv2.INTER_AREA)
+    dist = PoseDistribution(**s.pose_distribution)
+    frac = s.uncommon_fraction if split == "test" else 0.0
+    return sample_scene(rng, A.assets, K, (W, H), dist, uncommon_fraction=frac, cars_per_image=s.cars_per_image,
+                        real_poses=poses, background=bg, stateful=A.stateful)
+
+
+def _visible_rate(car: CarInstance, scene: Scene, visible: int) -> float:
+    W, H = scene.size
+    r = rasterize(model_to_camera(car.asset.opened_vertices(car.opened), car.pose), car.asset.faces, scene.K, H, W)
+    full = int(r.mask().sum())
+    return float(visible / full) if full else 0.0
+
+
+def _mask_bbox(mask: np.ndarray) -> list[float]:
+    rows = np.nonzero(mask.any(axis=1))[0]
+    cols = np.nonzero(mask.any(axis=0))[0]
+    return [float(cols[0]), float(rows[0]), float(cols[-1] - cols[0] + 1), float(rows[-1] - rows[0] + 1)]
+
+
+def _car_poses(scene: Scene, res: RenderResult) -> list[CarPose]:
+    out = []
+    for car, m in zip(scene.cars, res.instance_masks):
+        area = int(m.sum())
+        out.append(CarPose(car_id=car.asset.car_id, pose=np.asarray(car.pose, dtype=np.float64), area=float(area),
+                           visible_rate=_visible_rate(car, scene, area)))
+    return out
+
+
+def _encode_jpg(image: np.ndarray, quality: int) -> bytes:
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(image, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise RuntimeError("JPEG encoding failed")
+    return buf.tobytes()
+
+
+def _encode_png(image: np.ndarray) -> bytes:
+    img = cv2.cvtColor(image, cv2.COLOR_RGB2BGR) if image.ndim == 3 else image
+    ok, buf = cv2.imencode(".png", img)
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def _coco_annotations(scene: Scene, res: RenderResult, min_area: int) -> list[dict]:
+    from datamodules.vus_coco import encode_mask
+
+    anns = []
+    for i, (car, m, pm) in enumerate(zip(scene.cars, res.instance_masks, res.part_masks)):
+        area = int(m.sum())
+        if area < min_area:
+            continue
+        states = car.state_vector()
+        anns.append({
+            "category_id": CATEGORY_CAR_UNCOMMON if states.any() else CATEGORY_CAR,
+            "bbox": _mask_bbox(m), "segmentation": encode_mask(m), "area": float(area), "iscrowd": 0,
+            "segmentation_part": encode_mask(pm) if pm.any() else [],
+            "states": [int(x) for x in states], "car_id": int(car.asset.car_id),
+            "pose": [float(x) for x in car.pose], "car_index": i,
+            "opened_parts": {k: float(np.rad2deg(v)) for k, v in car.opened.items()},
+            "lights": list(car.lights),
+        })
+    return anns
+
+
+def _render_job(job: tuple[str, int, str]) -> dict:
+    """Render one image; returns file payloads (bytes) and labels, written by the parent in order."""
+    split, index, image_id = job
+    s: WorldSettings = _WORKER["s"]
+    scene = _scene_for(split, index)
+    if split == "paired":
+        return _paired_job(scene, index, image_id)
+    res = render_scene(scene)
+    out = {"split": split, "image_id": image_id, "jpg": _encode_jpg(res.image, s.jpeg_quality),
+           "cars": _car_poses(scene, res)}
+    if split == "test":
+        out["annotations"] = _coco_annotations(scene, res, s.min_area)
+    return out
+
+
+def _paired_job(scene: Scene, index: int, pair_id: str) -> dict:
+    """Closed scene + the same scene with one car's movable part opened (same lighting and noise)."""
+    s: WorldSettings = _WORKER["s"]
+    A: _Assets = _WORKER["assets"]
+    rng = np.random.default_rng(np.random.SeedSequence([s.seed, _SPLIT_CODE["paired"], index, 1]))
+    for car in scene.cars:
+        car.opened, car.lights = {}, ()
+    closed = render_scene(scene)
+    areas = np.array([m.sum() for m in closed.instance_masks], dtype=np.float64)
+    candidates = [i for i, c in enumerate(scene.cars)
+                  if c.asset.parts.movable() and areas[i] >= max(s.min_area, 400)]
+    if not candidates:
+        candidates = [i for i, c in enumerate(scene.cars) if c.asset.parts.movable()]
+    if not candidates:
+        return {"split": "paired", "image_id": pair_id, "skip": True}
+    target = max(candidates, key=lambda i: (areas[i], -i)) if rng.random() < 0.7 else int(rng.choice(candidates))
+    car = scene.cars[target]
+    part = str(rng.choice(car.asset.parts.movable()))
+    lo, hi = car.asset.parts.parts[part].angle_range_deg
+    angle = float(np.deg2rad(rng.uniform(max(lo, hi / 3), hi)))
+    car.opened = {part: angle}
+    opened = render_scene(scene)
+    hinge = car.asset.parts.parts[part].hinge
+    meta = {
+        "format": "vusnet-synth-pair/1", "pair_id": pair_id, "image_size": list(scene.size),
+        "K": np.asarray(scene.K).tolist(), "car_index": target, "car_id": int(car.asset.car_id),
+        "model": A.names[car.asset.car_id], "pose": [float(x) for x in car.pose], "part": part,
+        "state_item": PART_OPEN_STATE[part], "angle_deg": float(np.rad2deg(angle)), "angle_rad": angle,
+        "hinge": {"origin": hinge.origin.tolist(), "direction": hinge.direction.tolist()},
+        "sun_direction": scene.env.sun_direction.tolist(), "sun_irradiance": scene.env.sun_irradiance.tolist(),
+        "cars": [{"car_id": int(c.asset.car_id), "pose": [float(x) for x in c.pose]} for c in scene.cars],
+    }
+    return {"split": "paired", "image_id": pair_id, "meta": meta,
+            "closed": _encode_png(closed.image), "opened": _encode_png(opened.image),
+            "instance_closed": _encode_png(closed.instance_masks[target].astype(np.uint8) * 255),
+            "instance_opened": _encode_png(opened.instance_masks[target].astype(np.uint8) * 255),
+            "part_mask": _encode_png(opened.part_masks[target].astype(np.uint8) * 255)}
+
+
+# ------------------------------------------------------------------------------------------------ build
+
+
+def _image_ids(s: WorldSettings) -> list[tuple[str, int, str]]:
+    jobs = [("train", i, f"synth_{i:06d}_Camera_5") for i in range(s.num_images)]
+    jobs += [("test", i, f"synthtest_{i:06d}_Camera_5") for i in range(s.num_test_images)]
+    if s.paired:
+        n = s.num_test_images if s.num_pairs is None else s.num_pairs
+        jobs += [("paired", i, f"pair_{i:06d}") for i in range(n)]
+    return jobs
+
+
+def _write_static(out: Path, s: WorldSettings, A: _Assets) -> None:
+    (out / "car_models_json").mkdir(parents=True, exist_ok=True)
+    (out / "parts").mkdir(exist_ok=True)
+    for asset in A.assets:
+        name = A.names[asset.car_id]
+        src = A.sources[asset.car_id]
+        if src is None:
+            save_car_model(asset.model, out / "car_models_json" / f"{name}.json")
+        else:
+            shutil.copyfile(src, out / "car_models_json" / f"{name}.json")
+        if asset.parts.parts:
+            save_parts(asset.parts, out / "parts" / f"{name}.json")
+    with (out / "car_models.csv").open("w", newline="") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(["id", "name", "category"])
+        for car_id in sorted(A.names):
+            w.writerow([car_id, A.names[car_id], A.types[car_id]])
+
+
+def build_world(out_dir: str | Path, progress: bool = True, **settings) -> Path:
+    """Build the synthetic world into ``out_dir`` (created; must be empty or absent). Returns its path.
+
+    ``settings`` are :class:`WorldSettings` fields. Output is byte-identical for the same settings,
+    whatever ``workers`` is.
+    """
+    s = WorldSettings.from_dict(settings)
+    out = Path(out_dir)
+    if out.exists() and any(out.iterdir()):
+        raise FileExistsError(f"{out}: output folder exists and is not empty")
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    _init_worker(s)
+    A: _Assets = _WORKER["assets"]
+    _write_static(out, s, A)
+    for d in ("images", "car_poses", "split", "test/images", "test/car_poses"):
+        (out / d).mkdir(parents=True, exist_ok=True)
+    jobs = _image_ids(s)
+    W, H = s.resolution
+    train_ids, test_images, annotations = [], [], []
+    try:
+        from tqdm import tqdm
+    except ImportError:  # tqdm is a declared dependency; degrade to no bar
+        tqdm = None
+    bar = tqdm(total=len(jobs), desc="synth", unit="img", disable=not progress) if tqdm else None
+
+    def consume(r: dict) -> None:
+        split, image_id = r["split"], r["image_id"]
+        if split == "train":
+            (out / "images" / f"{image_id}.jpg").write_bytes(r["jpg"])
+            save_car_poses(r["cars"], out / "car_poses" / f"{image_id}.json")
+            train_ids.append(image_id)
+        elif split == "test":
+            (out / "test/images" / f"{image_id}.jpg").write_bytes(r["jpg"])
+            save_car_poses(r["cars"], out / "test/car_poses" / f"{image_id}.json")
+            img_id = len(test_images) + 1
+            test_images.append({"id": img_id, "file_name": f"test/images/{image_id}.jpg", "width": W, "height": H})
+            for a in r["annotations"]:
+                annotations.append({"id": len(annotations) + 1, "image_id": img_id, **a})
+        elif not r.get("skip"):
+            d = out / "paired" / image_id
+            d.mkdir(parents=True, exist_ok=True)
+            for key in ("closed", "opened", "instance_closed", "instance_opened", "part_mask"):
+                (d / f"{key}.png").write_bytes(r[key])
+            (d / "opening.json").write_text(json.dumps(r["meta"], indent=1))
+        if bar is not None:
+            bar.update(1)
+
+    if s.workers > 1 and len(jobs) > 4:
+        with ProcessPoolExecutor(max_workers=s.workers, initializer=_init_worker, initargs=(s,)) as ex:
+            for r in ex.map(_render_job, jobs, chunksize=4):
+                consume(r)
+    else:
+        for job in jobs:
+            consume(_render_job(job))
+    if bar is not None:
+        bar.close()
+    n_val = int(round(len(train_ids) * s.val_fraction)) if len(train_ids) > 1 else 0
+    val_ids = train_ids[len(train_ids) - n_val:] if n_val else []
+    tr_ids = train_ids[:len(train_ids) - n_val]
+    (out / "split" / "train.txt").write_text("".join(f"{i}.jpg\n" for i in tr_ids))
+    (out / "split" / "val.txt").write_text("".join(f"{i}.jpg\n" for i in val_ids))
+    (out / "test" / "split").mkdir(exist_ok=True)
+    (out / "test" / "split" / "test.txt").write_text(
+        "".join(f"{Path(im['file_name']).name}\n" for im in test_images))
+    coco = {"info": {"description": "vusnet synthetic world, VUS-format test split (3D-rendered uncommon states)",
+                     "version": str(WORLD_FORMAT_VERSION), "image_root": "."},
+            "images": test_images, "categories": [dict(c) for c in CATEGORIES], "annotations": annotations}
+    (out / "vus_test.json").write_text(json.dumps(coco, separators=(",", ":")))
+    settings_doc = asdict(s)
+    settings_doc.pop("workers")
+    (out / "world.json").write_text(json.dumps({"format": WORLD_FORMAT_VERSION, "settings": settings_doc},
+                                               indent=1, default=list))
+    log.info("synthetic world: %d train/val + %d test images in %.1f s -> %s", len(train_ids), len(test_images),
+             time.perf_counter() - t0, out)
+    return out
+
+
+def ensure_world(settings: dict | None = None, cache_root: str | Path | None = None, progress: bool = True) -> Path:
+    """The world for ``settings``, built once under ``cache_root/<hash of the settings>`` and reused.
+
+    The build goes to a temporary sibling folder that is renamed into place when complete, so an
+    interrupted build never leaves a half world behind and concurrent builders agree on the result.
+    """
+    from vusnet.paths import OUTPUTS_DIR
+
+    s = WorldSettings.from_dict(dict(settings or {}))
+    root = Path(cache_root) if cache_root is not None else OUTPUTS_DIR / "cache" / "synth"
+    final = root / s.cache_key()
+    if (final / "world.json").is_file():
+        return final
+    root.mkdir(parents=True, exist_ok=True)
+    tmp = root / f".tmp-{s.cache_key()}-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    try:
+        build_world(tmp, progress=progress, **asdict(s))
+        try:
+            os.rename(tmp, final)
+        except OSError:
+            if not (final / "world.json").is_file():
+                raise
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return final
+
+
+# ----------------------------------------------------------------------------------------------- pairs
+
+
+@dataclass
+class PairedSample:
+    """One paired render: ``closed``/``opened`` (H, W, 3) uint8 RGB of the same scene and lighting, the
+    target car's instance masks in both, the opened part's visible mask, and ``opening`` (opening.json)."""
+
+    pair_id: str
+    closed: np.ndarray
+    opened: np.ndarray
+    instance_closed: np.ndarray
+    instance_opened: np.ndarray
+    part_mask: np.ndarray
+    opening: dict
+
+
+def load_pair(pair_dir: str | Path) -> PairedSample:
+    d = Path(pair_dir)
+    meta_path = d / "opening.json"
+    if not meta_path.is_file():
+        raise FileNotFoundError(f"{meta_path}: missing (not a paired-render folder)")
+    meta = json.loads(meta_path.read_text())
+
+    def mask(name):
+        m = cv2.imread(str(d / f"{name}.png"), cv2.IMREAD_GRAYSCALE)
+        if m is None:
+            raise FileNotFoundError(f"{d / name}.png: missing or unreadable")
+        return m > 127
+
+    return PairedSample(pair_id=meta["pair_id"], closed=read_image(d / "closed.png"), opened=read_image(d / "opened.png"),
+                        instance_closed=mask("instance_closed"), instance_opened=mask("instance_opened"),
+                        part_mask=mask("part_mask"), opening=meta)
+
+
+def load_pairs(world_dir: str | Path) -> list[PairedSample]:
+    """All paired renders of a world built with ``paired=true``, sorted by pair id."""
+    root = Path(world_dir) / "paired"
+    if not root.is_dir():
+        raise FileNotFoundError(f"{root}: no paired/ folder (build the world with paired=true)")
+    return [load_pair(p) for p in sorted(root.iterdir()) if p.is_dir()]
