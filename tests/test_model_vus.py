@@ -14,30 +14,14 @@ from torchvision.ops import box_iou
 import vusnet.models.roi_heads as roi_heads_module
 from vusnet.models import LOSS_NAMES, VUSMaskRCNN
 from vusnet.models.heads import part_mask_loss
+from vusnet.models.toy import toy_batch
 from vusnet.models.transform import VUSTransform
 
 H, W = 96, 128
 
 
 def tiny_batch(n_images: int = 2, seed: int = 0):
-    """Images (3, H, W) in [0, 1] and targets in the DataModule contract; GT j has state item j set."""
-    g = torch.Generator().manual_seed(seed)
-    images, targets = [], []
-    boxes = torch.tensor([[8.0, 10.0, 60.0, 70.0], [64.0, 20.0, 120.0, 88.0], [2.0, 2.0, 30.0, 30.0]])
-    for i in range(n_images):
-        images.append(torch.rand(3, H, W, generator=g))
-        masks = torch.zeros(3, H, W, dtype=torch.uint8)
-        for j, b in enumerate(boxes.long()):
-            masks[j, b[1] : b[3], b[0] : b[2]] = 1
-        parts = torch.zeros_like(masks)
-        parts[1, 20:88, 64:90] = 1  # left part of the uncommon car
-        states = torch.zeros(3, 12)
-        states[0, 0] = 1.0  # common cars have the zero vector in real data; distinct rows make matching visible
-        states[1, 1] = 1.0
-        states[2, 2] = 1.0
-        targets.append({"boxes": boxes.clone(), "labels": torch.tensor([1, 2, 3]), "masks": masks,
-                        "part_masks": parts, "states": states, "image_id": i})
-    return images, targets
+    return toy_batch(n_images, H, W, seed)
 
 
 def light_model(**kw) -> VUSMaskRCNN:

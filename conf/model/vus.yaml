@@ -1,0 +1,50 @@
+# The paper's VUS network: two frozen ResNet50-FPN backbones (main: car features, auxiliary: general
+# features) fused by per-level concatenation (512 channels, the authors' release), heads for boxes
+# (background / car / car_uncommon), instance masks + the dynamic-part channel, and the 12-item state
+# vector regressed from the mask branch. SGD as in the paper: lr 0.002, momentum 0.9, wd 1e-4, x0.1 every
+# 5 epochs, linear warm-up (1000 iterations in the release).
+_target_: vusnet.lit.VUSLitModule
+_recursive_: false  # the LitModule builds model/evaluator itself and stores their config in checkpoints
+model:
+  _target_: vusnet.models.VUSMaskRCNN
+  backbone: resnet50
+  aux_backbone: null            # same as backbone
+  backbones: two_frozen         # two_frozen | single_frozen | single_trainable
+  fusion: concat                # concat (512 ch) | concat_reduce (1x1 conv to 256) | sum
+  trainable_layers: 3           # single_trainable only
+  norm: frozen_bn               # frozen_bn | bn
+  num_classes: 3
+  keep_labels: [1, 2]           # person (3) instances are not learnt by this network
+  part_head: true
+  state_head: mask_branch       # mask_branch (the paper) | box_branch (the release) | none
+  state_on: all                 # all positive RoIs | uncommon ones
+  part_pos_weight: 10.0         # the release; 1.0 = the paper's plain per-pixel mean
+  min_size: 800
+  max_size: 1333
+  box_score_thresh: 0.05
+  box_detections_per_img: 100
+  # Local files only (nothing is downloaded): a torchvision detection state dict or a Lightning
+  # checkpoint of a pre-training stage. Without any the network is random (a warning says so).
+  weights: null
+  main_weights: null
+  aux_weights: null
+  aux_source: aux               # main: read the aux backbone from a single-backbone checkpoint
+lr: 0.002
+momentum: 0.9
+weight_decay: 1.0e-4
+lr_step_epochs: 5
+lr_gamma: 0.1
+lr_milestones: null             # e.g. [8, 11] for the release's 13-epoch schedule
+warmup_iters: 1000
+warmup_factor: 0.001
+evaluator:
+  _target_: vusnet.metrics.VUSEvaluator
+  backend: pycocotools          # pycocotools | faster_coco_eval (agree to 1e-4)
+  mask_thresh: 0.5
+  score_thresh: 0.5             # max-IoU and state matching only; mAP ranks every detection
+  match_iou: 0.5
+  state_thresh: 0.5
+train_images: 2
+train_image_every_n_steps: 100
+val_images: 4
+vis_score_thresh: 0.5

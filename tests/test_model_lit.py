@@ -1,0 +1,109 @@
+"""VUSLitModule: composed from the real Hydra configs, fits a few steps, logs every loss term, the LR,
+validation metrics and TensorBoard images, reloads from its checkpoint; the LR schedule of the paper."""
+
+from __future__ import annotations
+
+import warnings
+
+import lightning as L
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.utils import instantiate
+from lightning.pytorch.loggers import TensorBoardLogger
+
+from vusnet.lit import VUSLitModule
+from vusnet.models import LOSS_NAMES
+from vusnet.models.toy import toy_batch
+from vusnet.paths import CONF_DIR
+
+TINY = ["model.model.backbone=resnet18", "model.model.min_size=96", "model.model.max_size=128",
+        "model.model.rpn_post_nms_top_n_train=200", "model.model.box_batch_size_per_image=64",
+        "model.warmup_iters=2", "model.train_image_every_n_steps=1", "model.val_images=1"]
+
+
+def compose_model(name: str, overrides=()):
+    with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
+        return compose(f"model/{name}", overrides=list(overrides)).model
+
+
+@pytest.mark.parametrize("name", ["vus", "vus_light", "maskrcnn"])
+def test_configs_compose(name):
+    cfg = compose_model(name)
+    assert cfg._target_ == "vusnet.lit.VUSLitModule" and cfg.model._target_ == "vusnet.models.VUSMaskRCNN"
+    assert (cfg.lr, cfg.momentum, cfg.weight_decay, cfg.lr_step_epochs, cfg.lr_gamma) == (0.002, 0.9, 1e-4, 5, 0.1)
+    assert cfg.model.weights is None and cfg.model.main_weights is None  # nothing is downloaded
+    if name == "vus":
+        assert (cfg.model.backbone, cfg.model.backbones, cfg.model.fusion) == ("resnet50", "two_frozen", "concat")
+        assert (cfg.model.min_size, cfg.model.max_size) == (800, 1333)
+
+
+def _loader(n_batches: int):
+    images, targets = toy_batch(2 * n_batches)
+    data = list(zip(images, targets))
+    return torch.utils.data.DataLoader(data, batch_size=2, collate_fn=lambda b: tuple(zip(*b)))
+
+
+@pytest.mark.slow
+def test_fit_logs_losses_metrics_images_and_reloads(tmp_path):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        module = instantiate(compose_model("vus_light", TINY))
+        logger = TensorBoardLogger(tmp_path, name="tb")
+        trainer = L.Trainer(max_steps=2, limit_val_batches=1, num_sanity_val_steps=0, logger=logger,
+                            default_root_dir=tmp_path, enable_progress_bar=False, accelerator="cpu",
+                            enable_model_summary=False, log_every_n_steps=1)
+        trainer.fit(module, train_dataloaders=_loader(2), val_dataloaders=_loader(1))
+    logged = trainer.logged_metrics
+    for k in LOSS_NAMES:
+        assert f"train/{k}_step" in logged or f"train/{k}" in logged, k
+    assert "train/lr" in logged and "train/loss_step" in logged
+    for k in ("val/bbox_map", "val/segm_map", "val/part_map", "val/state_match", "val/bbox_max_iou",
+              "val/segm_max_iou", "val/bbox_map_car_uncommon", "val/segm_map_car_uncommon"):
+        assert k in logged, k
+    assert module.val_metrics["val/state_recall"] >= 0
+    # Frozen backbones stayed frozen through Lightning's train()/eval() switches.
+    assert not module.model.backbone.main.training
+
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    ev = EventAccumulator(str(logger.log_dir))
+    ev.Reload()
+    tags = ev.Tags()["images"]
+    assert any(t.startswith("train_samples/") for t in tags) and any(t.startswith("val_predictions/") for t in tags)
+
+    ckpt = tmp_path / "last.ckpt"
+    trainer.save_checkpoint(ckpt)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        again = VUSLitModule.load_from_checkpoint(ckpt)  # rebuilt from the stored config alone
+    module.eval()
+    again.eval()
+    images, _ = toy_batch(1)
+    with torch.no_grad():
+        a, b = module(images), again(images)
+    assert torch.equal(a[0]["boxes"], b[0]["boxes"]) and torch.equal(a[0]["states"], b[0]["states"])
+
+
+def test_lr_schedule_warmup_then_step_decay():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        module = VUSLitModule(dict(backbone="resnet18", backbones="single_frozen", min_size=64, max_size=64),
+                              warmup_iters=4, warmup_factor=0.25, lr_step_epochs=2)
+    [opt], scheds = module.configure_optimizers()
+    warm, decay = scheds[0]["scheduler"], scheds[1]["scheduler"]
+    assert scheds[0]["interval"] == "step" and scheds[1]["interval"] == "epoch"
+    lrs = []
+    for epoch in range(5):
+        for _ in range(3):  # 3 iterations per epoch
+            lrs.append(opt.param_groups[0]["lr"])
+            opt.step()
+            warm.step()
+        decay.step()
+    assert lrs[0] == pytest.approx(0.002 * 0.25)
+    assert lrs[2] == pytest.approx(0.002 * (0.25 + 0.75 * 2 / 4))
+    assert lrs[4] == pytest.approx(0.002)  # warm-up done after 4 iterations
+    assert lrs[6] == pytest.approx(0.0002)  # epoch 2: x0.1
+    assert lrs[12] == pytest.approx(0.00002)  # epoch 4: x0.01
+    assert opt.param_groups[0]["weight_decay"] == 1e-4 and opt.param_groups[0]["momentum"] == 0.9
+    assert all(p.requires_grad for g in opt.param_groups for p in g["params"])
