@@ -13,6 +13,9 @@ One JSON file per model, coordinates in the model frame as stored in the model f
 ``frame`` gives the car's own front, left and up as unit vectors of the model frame. A hinge's
 direction is signed so that a positive angle (right-hand rule) opens the part away from the body.
 Parts may be absent (a two-door model has no back doors); parts present must not share faces.
+
+Corrections: a person may edit the file itself, or keep a small ``<model>.override.json`` beside it
+(:func:`apply_override`); ``vusnet-parts annotate`` applies the override each time it rewrites the file.
 """
 
 from __future__ import annotations
@@ -184,3 +187,70 @@ def save_parts(annotation: PartAnnotation, path: str | Path) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(annotation.to_json(), separators=(",", ":")))
+
+
+OVERRIDE_FORMAT = "vusnet-parts-override/1"
+
+
+def apply_override(annotation: PartAnnotation, data: dict, source: str = "<override>",
+                   num_faces: int | None = None) -> PartAnnotation:
+    """Apply a person's corrections to an annotation; returns a new, validated annotation.
+
+    Override document (``<model>.override.json``)::
+
+        {"format": "vusnet-parts-override/1",
+         "frame": {"front": [...], "left": [...], "up": [...]},          # optional, replaces the frame
+         "parts": {
+           "door_bl": null,                                            # remove the part
+           "door_fl": {"add_faces": [...], "remove_faces": [...],      # edit the face set (a face
+                       "hinge": {...}, "angle_range_deg": [0, 60]},    #   added here leaves other parts)
+           "bonnet": {"faces": [...]}}}                                # replace the face set
+
+    Errors name ``source`` and the field.
+    """
+    if not isinstance(data, dict) or data.get("format") != OVERRIDE_FORMAT:
+        raise PartAnnotationError(f"{source}: field 'format' must be {OVERRIDE_FORMAT!r}")
+    doc = annotation.to_json()
+    if "frame" in data:
+        doc["frame"] = data["frame"]
+    edits = data.get("parts", {})
+    if not isinstance(edits, dict):
+        raise PartAnnotationError(f"{source}: field 'parts' must be an object")
+    parts = doc["parts"]
+    for name, edit in edits.items():
+        where = f"{source}: parts.{name}"
+        if name not in PART_NAMES:
+            raise PartAnnotationError(f"{where}: unknown part (expected one of {', '.join(PART_NAMES)})")
+        if edit is None:
+            parts.pop(name, None)
+            continue
+        if not isinstance(edit, dict):
+            raise PartAnnotationError(f"{where}: expected an object or null")
+        unknown = set(edit) - {"faces", "add_faces", "remove_faces", "hinge", "angle_range_deg"}
+        if unknown:
+            raise PartAnnotationError(f"{where}: unknown field(s) {sorted(unknown)}")
+        p = parts.setdefault(name, {"kind": "movable" if name in MOVABLE_PARTS else "semantic", "faces": []})
+        faces = set(int(i) for i in edit.get("faces", p["faces"]))
+        added = set(int(i) for i in edit.get("add_faces", []))
+        faces |= added
+        faces -= set(int(i) for i in edit.get("remove_faces", []))
+        p["faces"] = sorted(faces)
+        taken = faces if ("faces" in edit or added) else set()
+        for other, q in parts.items():  # a face given to this part leaves every other part
+            if other != name and taken:
+                q["faces"] = [i for i in q["faces"] if i not in taken]
+        for key in ("hinge", "angle_range_deg"):
+            if key in edit:
+                p[key] = edit[key]
+    for name in [n for n, q in parts.items() if not q["faces"]]:
+        parts.pop(name)
+    return parse_parts(doc, f"{source} (applied)", num_faces)
+
+
+def load_override(path: str | Path) -> dict:
+    """Read an override document (validated when applied by :func:`apply_override`)."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise PartAnnotationError(f"{path}: not valid JSON ({e})") from None

@@ -1,0 +1,13 @@
+"""Automatic 3D part annotation of car CAD models (``vusnet-parts/1``): frame, parts, hinges, checks, sheet.
+
+Entry points: :func:`annotate_mesh` (one model -> :class:`augment.parts.PartAnnotation`),
+:func:`check_annotation` (issue-4 checks with figures), :func:`render_sheet` (contact sheet).
+"""
+
+from augment.annotate.checks import CheckResult, check_annotation
+from augment.annotate.frame import CarFrame, FrameError, estimate_frame
+from augment.annotate.segment import annotate_mesh
+from augment.annotate.sheet import render_sheet
+
+__all__ = ["CarFrame", "CheckResult", "FrameError", "annotate_mesh", "check_annotation", "estimate_frame",
+           "render_sheet"]

@@ -1,0 +1,149 @@
+"""``vusnet-parts``: annotate CAD models with parts and hinges, draw contact sheets, check annotations.
+
+    vusnet-parts annotate models_dir=DIR|FILE out=DIR [overrides=DIR] [seed=0]
+    vusnet-parts show models_dir=DIR parts_dir=DIR out=sheet.png [size=256] [per_sheet=16]
+    vusnet-parts check models_dir=DIR parts_dir=DIR [timing=true]
+
+``annotate`` writes ``<out>/<model>.json`` (``vusnet-parts/1``). A correction file
+``<model>.override.json`` (in ``overrides``, default ``out``) is applied on every run, so corrections
+survive re-annotation. ``check`` prints one line per model and a summary, and exits 1 if any check fails.
+Models are ApolloCar3D ``.json`` or ``.pkl`` files.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from vusnet.bench.common import parse_kv
+
+USAGE = __doc__
+
+
+def _model_files(path: str) -> list[Path]:
+    p = Path(path)
+    if p.is_file():
+        return [p]
+    if not p.is_dir():
+        raise SystemExit(f"models_dir={path}: no such file or directory")
+    files = sorted(f for f in p.iterdir() if f.suffix in (".json", ".pkl") and not f.name.endswith(".override.json"))
+    if not files:
+        raise SystemExit(f"models_dir={path}: no .json or .pkl car models")
+    return files
+
+
+def annotate(argv: list[str]) -> int:
+    from augment.annotate import annotate_mesh
+    from augment.parts import apply_override, load_override, save_parts
+    from datamodules.apollocar3d import load_car_model
+
+    a = parse_kv(argv, {"models_dir": "", "out": "", "overrides": "", "seed": 0})
+    if not a["models_dir"] or not a["out"]:
+        raise SystemExit("annotate: models_dir= and out= are required")
+    out = Path(a["out"])
+    overrides = Path(a["overrides"]) if a["overrides"] else out
+    for f in _model_files(a["models_dir"]):
+        model = load_car_model(f)
+        t0 = time.perf_counter()
+        ann, info = annotate_mesh(model.vertices, model.faces, model.name, model.car_type, seed=a["seed"])
+        dt = time.perf_counter() - t0
+        ov = overrides / f"{model.name}.override.json"
+        note = ""
+        if ov.exists():
+            ann = apply_override(ann, load_override(ov), str(ov), len(model.faces))
+            note = f"  override {ov.name}"
+        save_parts(ann, out / f"{model.name}.json")
+        kind = "tailgate" if info["tailgate"] else "trunk lid"
+        print(f"{model.name:28s} {dt:5.2f} s  {len(ann.parts):2d} parts ({kind}, "
+              f"{'4' if info['four_doors'] else '2'} doors){note}")
+    return 0
+
+
+def show(argv: list[str]) -> int:
+    import cv2
+
+    from augment.annotate import render_sheet
+    from augment.parts import load_parts
+    from datamodules.apollocar3d import load_car_model
+
+    a = parse_kv(argv, {"models_dir": "", "parts_dir": "", "out": "sheet.png", "size": 256, "per_sheet": 16})
+    if not a["models_dir"] or not a["parts_dir"]:
+        raise SystemExit("show: models_dir= and parts_dir= are required")
+    items = []
+    for f in _model_files(a["models_dir"]):
+        model = load_car_model(f)
+        pf = Path(a["parts_dir"]) / f"{model.name}.json"
+        ann = load_parts(pf, len(model.faces)) if pf.exists() else None
+        items.append((model.name if ann else f"{model.name} (no parts)", model.vertices, model.faces, ann))
+    out = Path(a["out"])
+    out.parent.mkdir(parents=True, exist_ok=True)
+    chunks = [items[i:i + a["per_sheet"]] for i in range(0, len(items), a["per_sheet"])]
+    for k, chunk in enumerate(chunks):
+        path = out if len(chunks) == 1 else out.with_name(f"{out.stem}_{k:03d}{out.suffix}")
+        if not cv2.imwrite(str(path), render_sheet(chunk, a["size"])):
+            raise SystemExit(f"out={path}: could not write the image")
+        print(f"wrote {path} ({len(chunk)} models)")
+    return 0
+
+
+def check(argv: list[str]) -> int:
+    from augment.annotate import annotate_mesh, check_annotation
+    from augment.parts import PartAnnotationError, load_parts
+    from datamodules.apollocar3d import load_car_model
+
+    a = parse_kv(argv, {"models_dir": "", "parts_dir": "", "timing": True})
+    if not a["models_dir"] or not a["parts_dir"]:
+        raise SystemExit("check: models_dir= and parts_dir= are required")
+    failed, total, times = [], 0, []
+    for f in _model_files(a["models_dir"]):
+        model = load_car_model(f)
+        total += 1
+        try:
+            ann = load_parts(Path(a["parts_dir"]) / f"{model.name}.json", len(model.faces))
+        except PartAnnotationError as e:
+            print(f"{model.name:28s} FAIL  {e}")
+            failed.append(model.name)
+            continue
+        r = check_annotation(ann, model.vertices, model.faces)
+        fig = r.figures
+        mirror = min((v["matched"] for v in fig["mirror"].values()), default=float("nan"))
+        ratio = max((abs(v["area_ratio"] - 1) for v in fig["mirror"].values()), default=float("nan"))
+        hinge = max(fig["hinge_on_boundary"].values(), default=0.0)
+        out = min((v["free_edge_out_m"] for v in fig["opens_outward"].values()), default=float("nan"))
+        pen = max((v["penetration"] for v in fig["opens_outward"].values()), default=0.0)
+        line = (f"{model.name:28s} {'ok  ' if r.ok else 'FAIL'}  parts {fig['present']['parts']:2d}  "
+                f"shared {fig['disjoint']['shared_faces']}  mirror min-matched {mirror:.2f} max|area-1| {ratio:.2f}  "
+                f"hinge<= {hinge * 100:.1f} cm  open45 min-out {out:+.2f} m max-pen {pen:.1%}")
+        if a["timing"]:
+            t0 = time.perf_counter()
+            annotate_mesh(model.vertices, model.faces, model.name, model.car_type)
+            times.append(time.perf_counter() - t0)
+            line += f"  annotate {times[-1]:.2f} s"
+        print(line)
+        for p in r.problems:
+            print(f"    - {p}")
+        if not r.ok:
+            failed.append(model.name)
+    summary = f"{total - len(failed)}/{total} models pass"
+    if times:
+        summary += f"; annotate time max {max(times):.2f} s, mean {sum(times) / len(times):.2f} s (limit 2 s)"
+        if max(times) > 2.0:
+            summary += " -- TOO SLOW"
+    print(summary)
+    return 1 if failed or (times and max(times) > 2.0) else 0
+
+
+COMMANDS = {"annotate": annotate, "show": show, "check": check}
+
+
+def main(argv: list[str] | None = None) -> None:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] not in COMMANDS:
+        print(USAGE, file=sys.stderr)
+        raise SystemExit(0 if argv and argv[0] in ("-h", "--help") else 2)
+    raise SystemExit(COMMANDS[argv[0]](argv[1:]))
+
+
+if __name__ == "__main__":
+    main()
