@@ -195,3 +195,68 @@ def test_reverse_side_opening_and_envmap():
     assert diff.sum() > 30  # the reverse side differs: shaded vs flat
     vals = off.image[diff].reshape(-1, 3)
     assert len(np.unique(vals, axis=0)) <= 3  # flat colour (one per part)
+
+
+def test_real_models_with_fixture_parts_open_a_door(real_instances):
+    """Real ApolloCar3D models, real poses, the hand-made part fixtures: an opened door stays a car."""
+    from augment.camera import APOLLO_CAMERA_5, APOLLO_IMAGE_SIZE, scale_intrinsics
+    from augment.edit import Scene, SceneCar
+    from augment.parts import load_parts
+    from tests.edit_scenes import HALF_H, HALF_W
+    from vusnet.bench.augment import FIXTURE_PARTS, render_shaded
+
+    K = scale_intrinsics(APOLLO_CAMERA_5, APOLLO_IMAGE_SIZE, (2 * HALF_W, 2 * HALF_H))
+    opened = 0
+    for model, pose in real_instances:
+        parts = load_parts(FIXTURE_PARTS / f"{model.name}.json", num_faces=model.faces.shape[0])
+        assert set(parts.movable()) >= {"door_fl", "door_fr", "bonnet"}
+        car = SceneCar(vertices=model.vertices, faces=model.faces, pose=np.asarray(pose), parts=parts, model=model.name)
+        scene = Scene(image=np.zeros((2 * HALF_H, 2 * HALF_W, 3), np.uint8), K=K, cars=[car])
+        scene.image = render_shaded(scene)
+        (st,) = car_stats(scene, render_scene(scene))
+        door = max(("door_fl", "door_fr"), key=lambda p: st.part_pixels.get(p, 0))
+        if st.part_pixels.get(door, 0) < 50:
+            continue
+        res = edit_scene(scene, np.random.default_rng(0), EditConfig(),
+                         edits=[CarEdit(0, (PartMotion(door, np.deg2rad(60.0)),))])
+        (lab,) = res.labels
+        assert lab.states[STATE_INDEX[f"{door}_open"]] == 1
+        assert lab.part_mask.sum() > 30 and not (lab.part_mask & ~lab.mask).any()
+        changed = np.any(res.image != scene.image, axis=2)
+        assert not (changed & ~lab.mask).any()
+        opened += 1
+    assert opened >= 2
+
+
+@pytest.mark.slow
+def test_preview_cli_writes_a_grid(tmp_path, apollo_shared):
+    from hydra import compose, initialize_config_dir
+
+    from vusnet.cli.augment import preview
+    from vusnet.paths import CONF_DIR
+
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = compose(config_name="augment_preview", return_hydra_config=False, overrides=[
+            "preview.num=1", "preview.width=846", "preview.cell_width=320", f"preview.out={tmp_path / 'p.png'}",
+            f"paths.root_dir={tmp_path}", f"paths.output_dir={tmp_path}",
+            f"paths.shared_dir={apollo_shared.parent}"])
+    import cv2
+
+    out = preview(cfg)
+    img = cv2.imread(str(out))
+    assert img is not None and img.shape[1] == 3 * 320 + 12
+
+
+def test_augment_configs_map_onto_edit_config():
+    from omegaconf import OmegaConf
+
+    from vusnet.paths import CONF_DIR
+
+    vus = OmegaConf.to_container(OmegaConf.load(CONF_DIR / "augment" / "vus.yaml"))
+    cfg = EditConfig.from_dict(vus["edit"])
+    assert cfg == EditConfig(**vus["edit"]) and cfg.warp in ("inverse", "forward_knn")
+    assert OmegaConf.load(CONF_DIR / "augment" / "none.yaml").edit is None
+    with pytest.raises(ValueError, match="EditConfig.warp"):
+        EditConfig(warp="splat")
+    with pytest.raises(ValueError, match="unknown keys"):
+        EditConfig.from_dict({"p_edt": 1.0})
