@@ -28,8 +28,9 @@ PENETRATION_DEPTH = 0.03
 PENETRATION_FRACTION = 0.03
 #: Free edge: part vertices at least this fraction of the part's largest distance from the axis.
 FREE_EDGE_FRACTION = 0.85
-#: A door axis follows the door's front edge but leans at most this far from vertical.
-MAX_DOOR_TILT_DEG = 30.0
+#: A door axis leans inward like the door's front edge, but at most this far from vertical (real door
+#: hinge axes are within a few degrees of vertical; the window frame leans much more).
+MAX_DOOR_TILT_DEG = 6.0
 
 
 def part_mask(num_faces: int, faces: np.ndarray) -> np.ndarray:
@@ -61,7 +62,7 @@ def penetration(moved: np.ndarray, hull: SilhouetteHull, rest_depth: np.ndarray)
 def _origin_and_axis(name: str, verts: np.ndarray, bverts: np.ndarray, tailgate: bool) -> tuple[np.ndarray, np.ndarray]:
     if name.startswith("door"):
         # The axis leans inward like the door's front edge from the lower panel up to the window frame,
-        # at most MAX_DOOR_TILT_DEG off vertical.
+        # clipped to MAX_DOOR_TILT_DEG.
         lo, hi = verts[:, 2].min(), verts[:, 2].max()
         low = bverts[(bverts[:, 2] >= lo + 0.1 * (hi - lo)) & (bverts[:, 2] <= lo + 0.4 * (hi - lo))]
         high = bverts[bverts[:, 2] >= lo + 0.7 * (hi - lo)]
@@ -74,9 +75,9 @@ def _origin_and_axis(name: str, verts: np.ndarray, bverts: np.ndarray, tailgate:
             # Only the inward lean (L-U plane): the front edge's rearward rake along the A/B pillar
             # is the window frame's shape, not the hinge's.
             d = np.array([0.0, p1[1] - p0[1], p1[2] - p0[2]])
-            d = d / max(np.linalg.norm(d), 1e-9)
-            if d[2] > np.cos(np.radians(MAX_DOOR_TILT_DEG)):
-                axis = d
+            lean = np.arctan2(d[1], max(d[2], 1e-9))
+            lean = float(np.clip(lean, -np.radians(MAX_DOOR_TILT_DEG), np.radians(MAX_DOOR_TILT_DEG)))
+            axis = np.array([0.0, np.sin(lean), np.cos(lean)])
         # Through the front-most boundary vertex of the whole part, so that no part of the door lies
         # ahead of the axis (it would swing into the body).
         return bverts[np.argmax(bverts[:, 0])], axis
