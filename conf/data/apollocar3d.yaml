@@ -23,8 +23,9 @@ train:
     root: ${data.root}
     split: train
     parts_dir: ${data.parts_dir}
-    size: ${data.image_size}
+    size: [1692, 1355]  # edits are made at this size (null: as stored), then resized
     max_images: null
   transform:
     _target_: datamodules.transforms.TrainTransform
+    size: ${data.image_size}
     flip_prob: 0.0

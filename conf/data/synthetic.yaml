@@ -18,9 +18,10 @@ train:
     _target_: datamodules.augmented.SyntheticSceneSource
     world: ${data.world}
     split: train
-    size: ${data.image_size}
+    size: null  # edits are made at this size (null: as stored), then resized
     max_images: null
     cache_root: ${paths.cache_dir}/synth
   transform:
     _target_: datamodules.transforms.TrainTransform
+    size: ${data.image_size}
     flip_prob: 0.0

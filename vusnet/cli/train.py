@@ -25,6 +25,14 @@ from vusnet.paths import CONF_DIR
 
 log = logging.getLogger(__name__)
 
+# ${scaled:N,f}: N times f rounded, at least 1 (training-set sizes of the paper scaled to a budget).
+OmegaConf.register_new_resolver("scaled", lambda n, f: max(1, int(round(float(n) * float(f)))), replace=True)
+
+
+#: Metrics printed at the end of a run (all of them are in metrics.json).
+HEADLINE_METRICS = ("bbox_map", "segm_map", "part_map", "state_match", "bbox_max_iou", "segm_max_iou",
+                    "bbox_map_car_uncommon", "segm_map_car_uncommon")
+
 
 def _instantiate_all(group: DictConfig | None) -> list:
     from hydra.utils import instantiate
@@ -92,7 +100,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
         if loggers:
             print(f"tensorboard:  tensorboard --logdir {loggers[0].log_dir}")
         print(f"metrics:      {output_dir / 'metrics.json'}")
-        shown = {k: v for k, v in metrics.items() if k.startswith(("val/", "test/")) and "/" in k}
+        shown = {k: v for k, v in metrics.items() if k.split("/", 1)[-1] in HEADLINE_METRICS}
         for k in sorted(shown):
             print(f"  {k:32s} {shown[k]:.4f}" if shown[k] is not None else f"  {k:32s} missing")
     return metrics

@@ -1,0 +1,18 @@
+# vusnet-eval ckpt_path=... [data=...]: test a checkpoint, print a table, write metrics.json.
+defaults:
+  - paths: default
+  - hydra: default
+  - data: synthetic
+  - augment: vus
+  - trainer: cpu
+  - _self_
+task_name: eval
+seed: 0
+ckpt_path: ???
+# Evaluate the val split instead of test with split=val.
+split: test
+trainer:
+  logger: false
+hydra:
+  run:
+    dir: ${paths.output_root}/eval/${now:%Y-%m-%d}/${now:%H-%M-%S}

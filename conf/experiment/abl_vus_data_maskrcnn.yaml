@@ -1,0 +1,4 @@
+# @package _global_
+# Ablation: VUS data + Mask R-CNN (no part / state heads).
+model:
+  model: {backbones: single_trainable, part_head: false, state_head: none}

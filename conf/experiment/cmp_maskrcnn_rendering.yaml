@@ -1,0 +1,8 @@
+# @package _global_
+# Comparison table: Mask R-CNN (one trainable backbone, no part/state heads) trained on 3D-rendered uncommon states of procedural cars.
+defaults:
+  - override /data: synthetic_rendering
+
+model:
+  model: {backbones: single_trainable, part_head: false, state_head: none}
+optimized_metric: val/bbox_max_iou

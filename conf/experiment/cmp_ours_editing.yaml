@@ -1,0 +1,8 @@
+# @package _global_
+# Comparison table: our two-backbone multi-task network trained on the authors' released edited images (data.ann_file=..., data.image_root=...).
+defaults:
+  - override /data: editing_release
+
+model:
+  model: {backbones: two_frozen, part_head: true, state_head: mask_branch}
+optimized_metric: val/bbox_max_iou

@@ -1,0 +1,8 @@
+# @package _global_
+# Comparison table: our two-backbone multi-task network trained on sources without edits (only common states).
+defaults:
+  - override /augment: none
+
+model:
+  model: {backbones: two_frozen, part_head: true, state_head: mask_branch}
+optimized_metric: val/bbox_max_iou

@@ -1,0 +1,4 @@
+# @package _global_
+# Environment-map table: reverse sides of opened parts shaded under the image's environment map.
+augment:
+  edit: {envmap: image}

@@ -1,0 +1,5 @@
+# @package _global_
+# Training-set size: 30K source images in the paper, times size_factor (default 0.01: 300 images).
+size_factor: 0.01
+data:
+  world: {num_images: ${scaled:30000,${size_factor}}}

@@ -1,0 +1,5 @@
+# @package _global_
+# Training-set size: 40K source images in the paper, times size_factor (default 0.01: 400 images).
+size_factor: 0.01
+data:
+  world: {num_images: ${scaled:40000,${size_factor}}}

@@ -1,0 +1,17 @@
+# vusnet-predict ckpt_path=... input=FILE|DIR output=DIR: overlays in the style of the paper's Fig. 1
+# (common cars green, uncommon red with the part mask and state text) and one JSON per image.
+defaults:
+  - paths: default
+  - hydra: default
+  - _self_
+task_name: predict
+ckpt_path: ???
+input: ???
+output: ${paths.output_root}/predictions
+score_thresh: 0.5
+device: cpu
+# Resize inputs to this (width, height) before inference; null keeps them (the model resizes again).
+image_size: null
+hydra:
+  run:
+    dir: ${paths.output_root}/predict/${now:%Y-%m-%d}/${now:%H-%M-%S}
