@@ -248,7 +248,7 @@ def edit_scene(scene: Scene, rng: np.random.Generator, config: EditConfig | None
     config = config or EditConfig()
     timings = {s: 0.0 for s in STAGES}
     t = time.perf_counter()
-    state = render_scene(scene, pool=None)  # returned masks are views of it: never pooled
+    state = render_scene(scene, pool=pool)  # labels copy what they need: the state can be pooled
     t = _tick(timings, "render", t)
     stats_t = time.perf_counter()
     if edits is None:
