@@ -83,17 +83,17 @@ def _sh_basis(d: np.ndarray) -> np.ndarray:
 
 
 def _sample_bilinear(image: np.ndarray, col: np.ndarray, row: np.ndarray) -> np.ndarray:
-    """Bilinear lookup in a lat-long map; wraps in azimuth, clamps in elevation. Returns (N, 3)."""
+    """Bilinear lookup in a lat-long map; wraps in azimuth, clamps in elevation. Returns (N, 3) float32."""
     H, W = image.shape[:2]
-    c0 = np.floor(col).astype(np.int64)
-    r0 = np.floor(row).astype(np.int64)
-    fc = (col - c0)[:, None]
-    fr = (row - r0)[:, None]
-    c0w, c1w = c0 % W, (c0 + 1) % W
-    r0c, r1c = np.clip(r0, 0, H - 1), np.clip(r0 + 1, 0, H - 1)
-    top = image[r0c, c0w] * (1 - fc) + image[r0c, c1w] * fc
-    bot = image[r1c, c0w] * (1 - fc) + image[r1c, c1w] * fc
-    return top * (1 - fr) + bot * fr
+    # BORDER_WRAP wraps both axes: clamping rows to [0, H - 1] leaves only the azimuth wrap active.
+    mx = np.ascontiguousarray(np.mod(col + 0.5, W) - 0.5, dtype=np.float32).reshape(1, -1)
+    my = np.ascontiguousarray(np.clip(row, 0, H - 1), dtype=np.float32).reshape(1, -1)
+    chunks = []
+    for start in range(0, mx.shape[1], 32000):  # cv2.remap needs map sides < 32767
+        sl = slice(start, start + 32000)
+        part = cv2.remap(image, mx[:, sl], my[:, sl], interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+        chunks.append(part.reshape(-1, 3))
+    return np.concatenate(chunks) if chunks else np.zeros((0, 3), np.float32)
 
 
 @dataclass

@@ -241,7 +241,7 @@ def _body(d: _Dims, rng: np.random.Generator):
     z_door_c = d.wheel_z[0] + arch_r + (0.02 if d.kind != "sedan" else 0.10)
     z_door_b = z_door_a - 0.52 * (z_door_a - z_door_c)
     cuts = [z_ws, z_door_a, z_door_b, z_door_c] + ([z_rw] if d.kind == "sedan" else [])
-    zs = _ring_z(d, cuts, 46, end_front, end_rear)
+    zs = _ring_z(d, cuts, 38, end_front, end_rear)
 
     def top_at(z):
         return d.height * _smooth_profile(prof["top"], np.atleast_1d((z + L / 2) / L))[0]
@@ -274,19 +274,20 @@ def _body(d: _Dims, rng: np.random.Generator):
     m2 = len(ring_seg)
     # end caps: rings shrinking to a point, a rounded nose and a flatter tail
     caps = {}
-    for end, depth, n_cap in (("front", end_front, 6), ("rear", end_rear, 4)):
+    # linear scale steps keep the cap's faces close to trapezoids (no long slivers into the tip)
+    cap_scales = {"front": (0.93, 0.82, 0.68, 0.54, 0.40, 0.26, 0.12), "rear": (0.95, 0.85, 0.72, 0.58, 0.44, 0.30, 0.16)}
+    for end, depth in (("front", end_front), ("rear", end_rear)):
         base = rings[-1] if end == "front" else rings[0]
         sign = 1.0 if end == "front" else -1.0
         centre = np.array([0.0, 0.5 * (base[:, 1].min() + base[:, 1].max()) + (0.05 if end == "front" else 0.0),
                            base[0, 2]])
         cap_rings = []
-        for k in range(1, n_cap):
-            phi = k / n_cap * np.pi / 2
-            scale = np.cos(phi)
+        for scale in cap_scales[end]:
             r = centre + (base - centre) * np.array([scale, scale, 0.0])
             # the nose slopes: the top of the front recedes more than its bottom
             lean = (r[:, 1] - centre[1]) / max(d.height, 1e-6)
-            r[:, 2] = base[0, 2] + sign * depth * np.sin(phi) * (1 - (0.35 * lean if end == "front" else 0.0))
+            bulge = np.sqrt(max(1.0 - scale ** (4 if end == "rear" else 2), 0.0))
+            r[:, 2] = base[0, 2] + sign * depth * bulge * (1 - (0.35 * lean if end == "front" else 0.0))
             cap_rings.append(r)
         tip = centre + [0, 0, sign * depth * (0.98 if end == "front" else 1.0)]
         caps[end] = (cap_rings, tip)

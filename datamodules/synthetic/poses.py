@@ -144,7 +144,15 @@ def sample_car_positions(dist: PoseDistribution, rng: np.random.Generator, n: in
         u = K[0, 0] * x / z + K[0, 2]
         if not (-0.15 * W < u < 1.15 * W):
             continue
-        if any(abs(x - ox) < min_gap[0] and abs(z - oz) < min_gap[1] for ox, oz, _ in out):
+        heading = sample_heading(dist, rng)
+
+        def clash(ox, oz, oh):
+            aligned = abs(np.sin(heading)) < 0.3 and abs(np.sin(oh)) < 0.3
+            if aligned:  # cars in lanes: boxes of ~2 x 5 m
+                return abs(x - ox) < min_gap[0] and abs(z - oz) < min_gap[1]
+            return np.hypot(x - ox, z - oz) < 5.4  # any orientation: discs around ~5 m cars
+
+        if any(clash(*o) for o in out):
             continue
-        out.append((x, z, sample_heading(dist, rng)))
+        out.append((x, z, heading))
     return out

@@ -154,9 +154,9 @@ def _backgrounds(s: WorldSettings) -> list[Path]:
 _WORKER: dict = {}
 
 
-def _init_worker(settings: WorldSettings):
+def _init_worker(settings: WorldSettings, assets: "_Assets | None" = None):
     _WORKER["s"] = settings
-    _WORKER["assets"] = _make_assets(settings)
+    _WORKER["assets"] = assets if assets is not None else _make_assets(settings)
     _WORKER["real_poses"] = load_real_poses(settings.poses_dir) if settings.poses_dir else None
     _WORKER["backgrounds"] = _backgrounds(settings)
 
@@ -371,7 +371,7 @@ def build_world(out_dir: str | Path, progress: bool = True, **settings) -> Path:
             bar.update(1)
 
     if s.workers > 1 and len(jobs) > 4:
-        with ProcessPoolExecutor(max_workers=s.workers, initializer=_init_worker, initargs=(s,)) as ex:
+        with ProcessPoolExecutor(max_workers=s.workers, initializer=_init_worker, initargs=(s, A)) as ex:
             for r in ex.map(_render_job, jobs, chunksize=4):
                 consume(r)
     else:
