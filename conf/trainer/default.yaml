@@ -3,6 +3,10 @@ default_root_dir: ${paths.output_dir}
 accelerator: auto
 devices: 1
 max_epochs: 13
+max_steps: -1
+limit_train_batches: null
+limit_val_batches: null
+limit_test_batches: null
 precision: 32-true
 log_every_n_steps: 10
 check_val_every_n_epoch: 1

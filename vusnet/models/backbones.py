@@ -36,6 +36,10 @@ def build_fpn_backbone(name: str, trainable_layers: int = 5, norm: str = "frozen
         norm: ``frozen_bn`` (torchvision's FrozenBatchNorm2d: statistics and affine fixed, the standard
             for detection fine-tuning with batch 2) or ``bn`` (ordinary BatchNorm2d, training from scratch).
 
+    Randomly initialised, frozen backbones give weak features (ResNet50 outputs grow to std ~40 with
+    identity FrozenBatchNorm statistics, MobileNetV3's vanish): freeze only trained weights from local
+    files, or train a random one (``single_trainable``, ``norm=bn``).
+
     Returns:
         ``BackboneWithFPN`` with ``out_channels == 256``. ResNets give levels ``'0'..'3'`` (strides
         4-32) and ``'pool'``; MobileNetV3 gives ``'0', '1'`` (strides 16, 32) and ``'pool'``.
