@@ -1,0 +1,237 @@
+"""VHI synthesis on a real ApolloCar3D model posed with real poses (../shared) and a hand-made part fixture.
+
+Checks the issue's done-when list: keypoints project onto the rendered body, feet within 5 cm of the
+ground, the hand within 5 cm of its target on the part, no car-human interpenetration beyond tolerance,
+same seed -> same sample.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from augment.human.asset import default_asset_path
+
+FIXTURE = Path(__file__).parent / "fixtures" / "human_parts_xiandai-suonata.json"
+CASES = [("door_fl", "get_in", 0), ("door_fl", "get_out", 1), ("trunk", "place_luggage", 2),
+         ("trunk", "remove_luggage", 2), ("bonnet", "repair_engine", 3)]
+
+
+@pytest.fixture(scope="module")
+def body():
+    path = default_asset_path()
+    if not path.exists() and importlib.util.find_spec("anny") is None:
+        pytest.skip(f"{path} missing and the 'anny' package is not installed (pip install anny) to build it")
+    from augment.human.body import load_body_model
+    return load_body_model()
+
+
+@pytest.fixture(scope="module")
+def scene_parts(apollo_shared):
+    from augment.parts import load_parts
+    from datamodules.apollocar3d import load_car_model
+    model = load_car_model(apollo_shared / "car_models_json" / "xiandai-suonata.json")
+    return model, load_parts(FIXTURE, len(model.faces))
+
+
+def _pose(apollo_shared, i):
+    from augment.camera import pose_to_rt, rt_to_pose
+    from augment.human.body import rotvec_to_matrix
+    from datamodules.apollocar3d import load_car_poses
+    # Real poses: cars 11-15 m ahead, seen from behind-left / behind-right; and one seen from the front
+    # (a real pose turned by pi about the car's own up axis: still a real position and tilt).
+    files = [("180116_053953097_Camera_5.json", 9), ("180116_053947113_Camera_5.json", 43),
+             ("180116_053949115_Camera_5.json", 2), ("180116_053947113_Camera_5.json", 43)]
+    f, cid = files[i]
+    pose = next(c.pose for c in load_car_poses(apollo_shared / "car_poses" / f) if c.car_id == cid).copy()
+    if i == 3:
+        R, t = pose_to_rt(pose)
+        up = R @ np.array([0.0, -1.0, 0.0])  # the fixture's model up (-y) in the camera frame
+        pose = rt_to_pose(rotvec_to_matrix(np.pi * up) @ R, t)
+    return pose
+
+
+@pytest.fixture(scope="module")
+def samples(body, scene_parts, apollo_shared):
+    """One synthesised human per case at ApolloCar3D half resolution, with its scene."""
+    from augment.camera import APOLLO_CAMERA_5, APOLLO_IMAGE_SIZE, pose_to_rt, scale_intrinsics
+    from augment.human.synth import HumanConfig, VehicleInScene, add_human
+    from augment.shading import EnvMap
+    from vusnet.bench.vhi import render_scene
+    model, parts = scene_parts
+    W, H = APOLLO_IMAGE_SIZE[0] // 2, APOLLO_IMAGE_SIZE[1] // 2
+    K = scale_intrinsics(APOLLO_CAMERA_5, APOLLO_IMAGE_SIZE, (W, H))
+    env = EnvMap.sky(sun_direction=[0.35, -0.8, -0.45])
+    out = []
+    for part, motion, pi in CASES:
+        pose = _pose(apollo_shared, pi)
+        R, t = pose_to_rt(pose)
+        angle = np.deg2rad(60.0)
+        image, depth, car_mask = render_scene(model, parts, part, angle, pose, K, (W, H), env,
+                                              np.random.default_rng(0))
+        car = VehicleInScene(model.name, model.vertices, model.faces, R, t, parts, annotation_id=7)
+        res = add_human(image, depth, K, car, part, angle, env, np.random.default_rng(11), HumanConfig(),
+                        motion=motion, car_mask=car_mask, body=body)
+        out.append(dict(part=part, motion=motion, angle=angle, image=image, depth=depth, car_mask=car_mask,
+                        K=K, car=car, res=res, env=env))
+    return out
+
+
+def test_interaction_record_and_labels(samples):
+    for s in samples:
+        r = s["res"]
+        assert r.interaction == {"vehicle": 7, "part": s["part"], "label": s["motion"]}
+        assert r.keypoints.shape == (17, 3) and set(np.unique(r.keypoints[:, 2])) <= {0.0, 1.0, 2.0}
+        if r.person_mask.any():
+            ys, xs = np.nonzero(r.person_mask)
+            assert r.bbox == [xs.min(), ys.min(), xs.max() - xs.min() + 1, ys.max() - ys.min() + 1]
+        # The car's mask loses exactly the car pixels the person/luggage now covers.
+        covered = s["car_mask"] & (r.person_mask | r.object_mask)
+        assert np.array_equal(r.car_mask, s["car_mask"] & ~covered)
+        assert not (r.person_mask & r.object_mask).any()
+
+
+def test_person_is_drawn_where_visible(samples):
+    door = samples[0]["res"]
+    assert door.person_mask.sum() > 2000  # a person 11-15 m away at half resolution covers thousands of px
+    assert not np.array_equal(door.image, samples[0]["image"])
+    # Pixels outside the person, the luggage and the contact-shadow window are untouched.
+    x0, y0, w, h = (int(v) for v in door.bbox)
+    far = np.ones(door.person_mask.shape, bool)
+    far[max(0, y0 - 5): y0 + int(1.3 * h), max(0, x0 - h): x0 + w + h] = False
+    assert np.array_equal(door.image[far], samples[0]["image"][far])
+
+
+def test_keypoints_project_onto_rendered_body(samples):
+    checked = 0
+    for s in samples:
+        r = s["res"]
+        mask = ndimage.binary_dilation(r.person_mask, iterations=2)
+        for x, y, v in r.keypoints:
+            if v == 2:
+                assert mask[int(round(y)), int(round(x))], f"{s['motion']}: visible keypoint off the body"
+                checked += 1
+    assert checked >= 17  # at least one fully visible person
+
+
+def test_occluded_keypoints_are_behind_the_car(samples):
+    for s in samples:
+        r = s["res"]
+        for x, y, v in r.keypoints:
+            if v == 1:  # a car surface is nearer than the keypoint there, and the person is not drawn there
+                assert np.isfinite(s["depth"][int(round(y)), int(round(x))])
+
+
+def test_feet_on_the_ground(samples):
+    for s in samples:
+        pl = s["res"].placement
+        up = np.asarray(s["car"].parts.frame["up"])
+        h = pl.body.vertices @ up - pl.ground
+        assert abs(h.min()) < 0.05, f"{s['motion']}: lowest point {h.min():.3f} m from the ground"
+        lug = pl.luggage_vertices
+        if lug is not None:
+            assert (lug @ up - pl.ground).min() > -0.02
+
+
+def test_hand_reaches_its_target_on_the_part(samples, body):
+    for s in samples:
+        pl = s["res"].placement
+        assert pl.targets, s["motion"]
+        for side, tgt in pl.targets.items():
+            assert np.linalg.norm(pl.palms[side] - tgt) < 0.05
+            hand = pl.body.vertices[body.hand_vertices(side)]
+            assert np.linalg.norm(hand - tgt, axis=1).min() < 0.05
+        # The primary target lies on the part or within reach of it (the door edge, lid/lip, engine bay).
+        from augment.camera import rotate_about_hinge
+        p = s["car"].parts.parts[s["part"]]
+        vid = np.unique(s["car"].faces[p.faces])
+        opened = rotate_about_hinge(s["car"].vertices[vid], p.hinge.origin, p.hinge.direction, s["angle"])
+        closed = s["car"].vertices[vid]
+        tgt = pl.targets[pl.sample.primary]
+        d = min(np.linalg.norm(opened - tgt, axis=1).min(), np.linalg.norm(closed - tgt, axis=1).min())
+        assert d < 0.10, f"{s['motion']}: target {d:.3f} m from the part"
+
+
+def _solid(vertices, faces, voxel):
+    """The closed car's solid at a finer voxel size than the collider's: surface voxels, then every voxel
+    with surface on both sides along at least two axes (the car meshes are open, hole filling leaks)."""
+    from augment.human.placement import sample_surface
+    lo = vertices.min(0) - 2 * voxel
+    shape = np.ceil((vertices.max(0) + 2 * voxel - lo) / voxel).astype(int) + 1
+    pts, _ = sample_surface(vertices, faces, voxel / 2)
+    g = np.zeros(shape, bool)
+    i = np.floor((pts - lo) / voxel).astype(int)
+    g[i[:, 0], i[:, 1], i[:, 2]] = True
+    both = sum((np.cumsum(g, axis=a) > 0) & (np.flip(np.cumsum(np.flip(g, a), axis=a), a) > 0) for a in range(3))
+    solid = (both >= 2) | g
+    centre = np.floor((vertices.mean(0) - lo) / voxel).astype(int)
+    assert solid[tuple(centre)], "the test's solid must contain the car's centre"
+    return ndimage.distance_transform_edt(solid) * voxel, lo
+
+
+def test_no_car_human_interpenetration(samples, body):
+    from scipy.spatial import cKDTree
+
+    from augment.camera import rotate_about_hinge
+    from augment.human.placement import sample_surface
+    car = samples[0]["car"]
+    depth, lo = _solid(car.vertices, car.faces, 0.02)
+    for s in samples:
+        pl = s["res"].placement
+        # The grasping hand touches the part; under an opened bonnet or trunk lid both hands may reach in.
+        sides = pl.targets if s["part"].startswith("door") else ("L", "R")
+        hands = np.concatenate([body.hand_vertices(sd) for sd in sides])
+        others = np.setdiff1d(np.arange(len(pl.body.vertices)), hands)
+        pts = pl.body.vertices[others]
+        i = np.floor((pts - lo) / 0.02).astype(int)
+        ok = np.all((i >= 0) & (i < depth.shape), axis=1)
+        d = np.zeros(len(pts))
+        d[ok] = depth[i[ok, 0], i[ok, 1], i[ok, 2]]
+        if s["part"].startswith("door"):
+            assert d.max() <= 0.04, f"{s['motion']}: body {d.max():.3f} m inside the car"
+        else:  # hands/forearms may reach into the engine bay / boot just under the opened part
+            assert np.mean(d > 0.04) < 0.01, f"{s['motion']}: {np.mean(d > 0.04):.3%} of the body inside the car"
+        # The opened part, densely sampled (5 mm): no non-hand vertex touches it (the collider keeps a
+        # 2 cm clearance on every third vertex; neighbours in between may come a little closer).
+        p = car.parts.parts[s["part"]]
+        opened = rotate_about_hinge(car.vertices, p.hinge.origin, p.hinge.direction, s["angle"])
+        dense, _ = sample_surface(opened, car.faces[p.faces], 0.005)
+        dist, _ = cKDTree(dense).query(pts, distance_upper_bound=0.05)  # inf beyond 5 cm
+        assert dist.min() > 0.005, f"{s['motion']}: body {dist.min():.3f} m from the opened {s['part']}"
+
+
+def test_collider_flags_points_inside_the_car(scene_parts):
+    from augment.human.placement import CarCollider
+    model, parts = scene_parts
+    p = parts.parts["door_fl"]
+    col = CarCollider(model.vertices, model.faces, p.faces, p.hinge.origin, p.hinge.direction)
+    col.set_angle(np.deg2rad(60))
+    centre = model.vertices.mean(0)
+    outside = centre + np.array([0.0, 0.0, 4.0])
+    assert col.penetrating(np.array([centre, outside]), 0.02).tolist() == [True, False]
+
+
+def test_same_seed_same_sample(samples, body):
+    from augment.human.synth import HumanConfig, add_human
+    s = samples[2]
+    a = add_human(s["image"], s["depth"], s["K"], s["car"], s["part"], s["angle"], s["env"],
+                  np.random.default_rng(5), HumanConfig(), car_mask=s["car_mask"], body=body)
+    b = add_human(s["image"], s["depth"], s["K"], s["car"], s["part"], s["angle"], s["env"],
+                  np.random.default_rng(5), HumanConfig(), car_mask=s["car_mask"], body=body)
+    c = add_human(s["image"], s["depth"], s["K"], s["car"], s["part"], s["angle"], s["env"],
+                  np.random.default_rng(6), HumanConfig(), car_mask=s["car_mask"], body=body)
+    assert np.array_equal(a.image, b.image) and np.array_equal(a.keypoints, b.keypoints)
+    assert a.interaction == b.interaction and a.bbox == b.bbox
+    assert not np.array_equal(a.image, c.image)
+
+
+def test_wrong_part_or_motion_is_refused(samples, body):
+    from augment.human.synth import add_human
+    s = samples[0]
+    with pytest.raises(ValueError, match="does not apply to part"):
+        add_human(s["image"], s["depth"], s["K"], s["car"], "door_fl", s["angle"], None,
+                  np.random.default_rng(0), motion="repair_engine", body=body)
