@@ -22,7 +22,7 @@ from augment.edit.edit import edit_scene
 from augment.edit.sampler import EditConfig
 from augment.edit.scene import Scene, SceneCar
 from augment.parts import PartAnnotationError, load_parts
-from augment.vocab import CATEGORY_CAR, CATEGORY_CAR_UNCOMMON
+from augment.vocab import CATEGORY_CAR, CATEGORY_CAR_UNCOMMON, CATEGORY_PERSON
 from datamodules.apollocar3d import ApolloCar3DTree, ApolloDataError
 from datamodules.sample import Instance, Sample, to_tensors
 from datamodules.transforms import TrainTransform
@@ -139,15 +139,27 @@ class AugmentedDataset(torch.utils.data.Dataset):
         result = edit_scene(scene, rng, self.edit, edits=[] if self.edit is None else None)
         self.edit_stats.update(result.stats)
         instances = []
+        position: dict[int, int] = {}  # car index in the scene -> position in ``instances``
         for lab in result.labels:
             if lab.ignore or lab.area == 0:
                 continue
+            position[lab.car_index] = len(instances)
             instances.append(Instance(
                 category_id=int(lab.category), mask=lab.mask,
                 part_mask=lab.part_mask if lab.part_mask is not None and lab.part_mask.any() else None,
                 states=np.asarray(lab.states, dtype=np.uint8),
                 extra={"car_id": int(lab.car_id), "pose": [float(v) for v in np.asarray(lab.pose).reshape(-1)]
                        if lab.pose is not None else None}))
+        # VHI people (EditConfig.p_human): category person with COCO keypoints and the interaction,
+        # naming its car by position in the sample (write_vus_coco turns it into an annotation id).
+        # keep_categories drops them from the detection targets unless asked for.
+        for person in result.people:
+            if person.area == 0 or person.car_index not in position:  # nothing seen of it, or of its car
+                continue
+            instances.append(Instance(
+                category_id=CATEGORY_PERSON, mask=person.mask, keypoints=person.keypoints,
+                extra={"interaction": {"vehicle_index": position[person.car_index], "part": person.part,
+                                       "label": person.label}}))
         sample = Sample(image=result.image, instances=instances, image_id=int(index), file_name=str(scene.image_id),
                         ignore=scene.ignore_mask, meta={"K": scene.K, "epoch": int(epoch)})
         if self.transform is not None:
@@ -173,7 +185,9 @@ class EpochIndexSampler(torch.utils.data.Sampler):
     """Yields ``(epoch, index)`` so a dataset can seed each sample by its epoch without worker state.
 
     Shuffles with a generator seeded by ``(seed, epoch)``; shards across ``num_replicas`` ranks (DDP) by
-    striding, padding to equal length. Lightning calls :meth:`set_epoch` at every epoch start.
+    striding, padding to equal length. Lightning calls :meth:`set_epoch` at every epoch start. ``skip``
+    drops that many of the rank's first indices from the next iteration only (a fit resumed mid-epoch, see
+    :class:`datamodules.datamodule.ResumableLoader`); the length stays the epoch's.
     """
 
     def __init__(self, length: int, shuffle: bool = True, seed: int = 0, num_replicas: int | None = None,
@@ -188,6 +202,7 @@ class EpochIndexSampler(torch.utils.data.Sampler):
         self.num_replicas = int(num_replicas)
         self.rank = int(rank or 0)
         self.epoch = 0
+        self.skip = 0
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
@@ -203,7 +218,8 @@ class EpochIndexSampler(torch.utils.data.Sampler):
         return order[self.rank::self.num_replicas]
 
     def __iter__(self):
-        return iter([(self.epoch, i) for i in self.indices()])
+        skip, self.skip = self.skip, 0
+        return iter([(self.epoch, i) for i in self.indices()[skip:]])
 
     def __len__(self) -> int:
         return -(-self.length // self.num_replicas)

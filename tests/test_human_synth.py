@@ -235,3 +235,70 @@ def test_wrong_part_or_motion_is_refused(samples, body):
     with pytest.raises(ValueError, match="does not apply to part"):
         add_human(s["image"], s["depth"], s["K"], s["car"], "door_fl", s["angle"], None,
                   np.random.default_rng(0), motion="repair_engine", body=body)
+
+
+# ------------------------------------------------------------------ on-the-fly editing (augment=vus_vhi)
+class _Scenes:
+    """A scene source over real models + real poses (shaded renders), for AugmentedDataset."""
+
+    def __init__(self, apollo_shared, size, files):
+        from vusnet.bench.augment import FIXTURE_PARTS, build_scene, load_real
+        self.models, poses = load_real(apollo_shared / "car_models_json", FIXTURE_PARTS, apollo_shared / "car_poses")
+        self.poses = [poses[i] for i in files]
+        self.size, self.build = size, build_scene
+
+    def __len__(self):
+        return len(self.poses)
+
+    def scene(self, index):
+        return self.build(self.models, self.poses[index], self.size)
+
+
+@pytest.fixture(scope="module")
+def vhi_dataset(apollo_shared, body):
+    from augment.edit import EditConfig
+    from datamodules.augmented import AugmentedDataset
+    cfg = EditConfig(p_edit=1.0, parts=("door_fl", "door_fr", "door_bl", "door_br", "trunk", "bonnet"),
+                     p_movable=1.0, p_lights=0.0, p_human=1.0, max_humans=2, min_area=800)
+    return AugmentedDataset(_Scenes(apollo_shared, (846, 677), [0, 3, 7]), edit=cfg, seed=3)
+
+
+def test_edit_adds_people_with_labels(vhi_dataset):
+    from augment.vocab import CATEGORY_PERSON, PART_OPEN_STATE, STATE_INDEX
+    people = 0
+    for i in range(len(vhi_dataset)):
+        s = vhi_dataset.sample(0, i)
+        persons = [x for x in s.instances if x.category_id == CATEGORY_PERSON]
+        for p in persons:
+            people += 1
+            car = s.instances[p.extra["interaction"]["vehicle_index"]]
+            part = p.extra["interaction"]["part"]
+            assert car.category_id == 2 and car.states[STATE_INDEX[PART_OPEN_STATE[part]]] == 1
+            assert not (car.mask & p.mask).any()  # the car's mask lost what the person hides
+            assert p.keypoints.shape == (17, 3) and p.mask.sum() > 0
+            vis = p.keypoints[p.keypoints[:, 2] == 2]
+            near = ndimage.binary_dilation(p.mask, iterations=2)
+            assert all(near[int(round(y)), int(round(x))] for x, y, _ in vis)
+    assert people >= 2, f"{people} people in {len(vhi_dataset)} scenes with p_human=1; stats {vhi_dataset.edit_stats}"
+    # Detection targets keep cars only (persons are labels for data and previews).
+    _, target = vhi_dataset[(0, 0)]
+    assert set(target["labels"].tolist()) <= {1, 2}
+
+
+def test_edit_with_people_is_deterministic(vhi_dataset):
+    a, b = vhi_dataset.sample(1, 0), vhi_dataset.sample(1, 0)
+    assert np.array_equal(a.image, b.image)
+    assert [x.category_id for x in a.instances] == [x.category_id for x in b.instances]
+    assert all(np.array_equal(x.mask, y.mask) for x, y in zip(a.instances, b.instances))
+
+
+def test_vus_vhi_config_composes():
+    from hydra import compose, initialize_config_dir
+
+    from augment.edit import EditConfig
+    from omegaconf import OmegaConf
+    from vusnet.paths import CONF_DIR
+    with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
+        cfg = compose("train", overrides=["augment=vus_vhi"])
+    edit = EditConfig.from_dict(OmegaConf.to_container(cfg.augment.edit, resolve=True))
+    assert edit.p_human > 0 and edit.warp == "inverse"  # vus.yaml's settings plus people

@@ -9,7 +9,10 @@ Pipeline per image (stage names are those of the timings and of ``vusnet-bench a
 3. ``invisible``: reverse side (BRDF under the image's environment map) and revealed interior
    (``augment.edit.invisible``), then depth-tested compositing (``augment.edit.composite``).
 4. ``lights``: lamp recolouring with glow (``augment.edit.lights``).
-5. ``labels``: instance/part masks, boxes, categories, state vectors from the final scene state.
+5. ``human`` (only with ``EditConfig.p_human > 0``): people interacting with opened doors, trunks and
+   bonnets (VHI data, ``augment.human.synth.add_people``), depth-tested against the edited scene.
+6. ``labels``: instance/part masks, boxes, categories, state vectors from the final scene state (a
+   person hides the car pixels behind it).
 
 Cars are edited far to near, each against the running scene state, so several edits in one image
 composite correctly with each other.
@@ -37,7 +40,7 @@ from augment.edit.scene import (PART_INDEX, RasterPool, Scene, model_data, posed
 from augment.raster import DEFAULT_NEAR, Raster
 from augment.vocab import PART_NAMES, PART_OPEN_STATE
 
-STAGES = ("render", "warp", "fill", "invisible", "lights", "labels")
+STAGES = ("render", "warp", "fill", "invisible", "lights", "human", "labels")
 
 _POOL = RasterPool()
 
@@ -53,6 +56,7 @@ class EditResult:
         stats: Counter of skip reasons (``augment.edit.sampler.SKIP_REASONS``) and ``edited``.
         timings: stage -> milliseconds summed over the image (``STAGES``).
         env_map: the environment map estimated from the image, if one was needed.
+        people: ``augment.human.synth.PersonLabel`` per person added (``EditConfig.p_human``).
     """
 
     image: np.ndarray
@@ -61,6 +65,7 @@ class EditResult:
     stats: Counter
     timings: dict[str, float] = field(default_factory=dict)
     env_map: EnvMap | None = None
+    people: list = field(default_factory=list)
 
 
 def _tick(timings: dict, stage: str, t0: float) -> float:
@@ -271,8 +276,19 @@ def edit_scene(scene: Scene, rng: np.random.Generator, config: EditConfig | None
         if res is not None:
             info[e.car_index] = res
             applied.append(e)
+    people = []
+    if config.p_human > 0 and applied:
+        from augment.human.synth import add_people
+
+        t = time.perf_counter()
+        opened = [(e.car_index, m.part, m.angle) for e in applied for m in e.motions
+                  if m.part in info[e.car_index]["parts"]]  # parts that were really opened in the image
+        people = add_people(image, state, scene.K, scene.cars, opened, config.p_human, rng, env,
+                            max_people=config.max_humans, stats=reasons)
+        _tick(timings, "human", t)
     t = time.perf_counter()
     labels = build_labels(state, scene.cars, info, scene.ignore_mask)
     _tick(timings, "labels", t)
     reasons["edited"] = len(applied)
-    return EditResult(image=image, labels=labels, edits=applied, stats=reasons, timings=timings, env_map=env)
+    return EditResult(image=image, labels=labels, edits=applied, stats=reasons, timings=timings, env_map=env,
+                      people=people)

@@ -41,6 +41,9 @@ class EditConfig:
         min_lamp_pixels: a light event needs one of its lamps visible with this many pixels.
         warp: ``inverse`` | ``forward_knn`` (paper); interior: ``gray`` | ``dark`` | ``patch``;
         envmap: ``image`` | ``none``; bilateral: apply the filter after forward_knn; gray: interior level.
+        p_human: probability that an edited car with an opened door, trunk or bonnet gets a person
+            interacting with it (VHI data, ``augment.human``; 0 = VUS only, the body asset is not loaded).
+        max_humans: at most this many people per image.
     """
 
     p_edit: float = 0.5
@@ -62,6 +65,8 @@ class EditConfig:
     envmap: str = "image"
     bilateral: bool = True
     gray: int = 72
+    p_human: float = 0.0
+    max_humans: int = 2
 
     def __post_init__(self):
         self.parts = tuple(self.parts)
@@ -80,6 +85,8 @@ class EditConfig:
         lo, hi = self.angle_fraction
         if not (0.0 <= lo <= hi <= 1.0):
             raise ValueError(f"EditConfig.angle_fraction: expected 0 <= lo <= hi <= 1, got {self.angle_fraction}")
+        if not (0.0 <= self.p_human <= 1.0):
+            raise ValueError(f"EditConfig.p_human: expected a probability in [0, 1], got {self.p_human}")
         if self.max_parts < 1:
             raise ValueError(f"EditConfig.max_parts: expected >= 1, got {self.max_parts}")
 

@@ -21,7 +21,8 @@ a point closer than ``tolerance`` to it penetrates, except the grasping hand.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections import Counter
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy import ndimage
@@ -286,6 +287,7 @@ def place_body(body: BodyModel, sample_fn, vertices: np.ndarray, faces: np.ndarr
     shoe_ids = body.region_vertices("shoes")
     stride_ids = np.arange(0, len(body.rest_vertices), cfg.collision_stride)
     last_reason = "no candidate drawn"
+    rejected: Counter = Counter()
     for attempt in range(1, cfg.max_tries + 1):
         s = sample_fn(rng)
         frame = s.frame
@@ -293,6 +295,7 @@ def place_body(body: BodyModel, sample_fn, vertices: np.ndarray, faces: np.ndarr
         sgn = 1.0 if s.primary == "L" else -1.0  # the target lies on the primary hand's side
         side_off = rng.uniform(0.12, 0.30) * sgn
         reach = rng.uniform(0.12, 0.32)
+        base = None
         if part.startswith("door"):
             side_sign = 1.0 if part.endswith("l") else -1.0  # door_fl / door_bl are on the car's left
             out = side_sign * L
@@ -304,10 +307,23 @@ def place_body(body: BodyModel, sample_fn, vertices: np.ndarray, faces: np.ndarr
             band = np.abs(height - grip) < 0.12
             if not band.any():
                 band = np.abs(height - grip) <= np.abs(height - grip).min() + 1e-9
-            target = opened[band][np.argmax(radial[band])]
-            # Towards the hinge along the car: the side of the opening the door swings to.
-            hingeward = F * np.sign((axis_o - closed.mean(0)) @ F)
-            facing = (-out if s.motion == "get_in" else out) * 0.8 + hingeward * rng.uniform(0.2, 0.7)
+            # The body stands beside the car just past the free edge (outside the door's sweep, so any
+            # opening angle leaves room), ``door_lateral`` out from the closed door's outer surface.
+            away = -F * np.sign((axis_o - closed.mean(0)) @ F)  # along the car, from the hinge to the edge
+            along = (away @ F) * (float((opened @ away).max()) + rng.uniform(0.2, 0.45))
+            lateral = float((closed @ out).max()) + rng.uniform(*cfg.door_lateral)
+            base = F * along + out * lateral
+            # The hand target: on the door's free edge (within 10 cm of its farthest point from the hinge)
+            # at grip height, the point nearest to the body's shoulders.
+            edge = band & (radial > radial[band].max() - 0.10)
+            chest = base + (ground + 1.35) * U
+            target = opened[edge][np.argmin(np.linalg.norm(opened[edge] - chest, axis=1))]
+            # get_in: turned from the door towards the cabin; get_out: stepping out, turned from the car.
+            theta = np.deg2rad(rng.uniform(20.0, 60.0) if s.motion == "get_in" else rng.uniform(0.0, 40.0))
+            if s.motion == "get_in":
+                facing = -away * np.cos(theta) - out * np.sin(theta)
+            else:
+                facing = out * np.cos(theta) - away * np.sin(theta)
         elif part == "trunk":
             lat = rng.uniform(-0.3, 0.3)
             hinge_d = np.linalg.norm(np.cross(opened - p.hinge.origin, p.hinge.direction), axis=1)
@@ -336,14 +352,19 @@ def place_body(body: BodyModel, sample_fn, vertices: np.ndarray, faces: np.ndarr
         facing /= np.linalg.norm(facing)
         left_b = np.cross(U, facing)
         R_bm = np.column_stack([left_b, U, facing])  # body (x left, y up, z forward) -> model
-        # Body origin on the ground: the target sits ``reach`` ahead and ``side_off`` to the primary side.
-        tg = target - (target @ U) * U
-        base = tg - R_bm @ np.array([side_off, 0.0, reach]) - frame.step * facing * 0.0
+        if base is not None:
+            # Doors: the primary hand is the one on the edge's side of the body.
+            side = "L" if (target - base) @ left_b > 0 else "R"
+            if side != s.primary:
+                s = replace(s, primary=side)
+        else:
+            # Body origin on the ground: the target sits ``reach`` ahead and ``side_off`` to the primary side.
+            tg = target - (target @ U) * U
+            base = tg - R_bm @ np.array([side_off, 0.0, reach]) + frame.step * facing
         if part == "trunk":  # keep clear of the bumper: at least the rear gap behind the car
             base = base + max(0.0, (base @ F) - (proj_f.min() - rng.uniform(*cfg.rear_gap))) * -F
         elif part == "bonnet":
             base = base + max(0.0, (proj_f.max() + rng.uniform(*cfg.front_gap)) - (base @ F)) * F
-        base = base + frame.step * facing
         # Primary hand: the one on the target's side, unless the target is straight ahead (then handedness).
         rest_v, heads = body.shaped(s.betas)
         D = frame_rotations(body, frame, s.primary, heads)
@@ -354,9 +375,34 @@ def place_body(body: BodyModel, sample_fn, vertices: np.ndarray, faces: np.ndarr
         origin = base + ground * U  # base lies in the plane through the model origin; drop it to the ground
         origin = origin - (origin @ U) * U + ground * U
         trans = np.array([0.0, lift, 0.0])
+        sec = "R" if s.primary == "L" else "L"
+        case_centre = None
+        if s.luggage_size is not None:
+            W0, p0 = body.forward_kinematics(D, heads, trans)
+            size = s.luggage_size
+            if frame.secondary_flex > 50.0:
+                # Arm raised: the case rests on the boot lip, mostly inside the opening, beside the primary
+                # hand; the secondary hand holds its top handle (an IK target of its own).
+                fwd, out_sec = R_bm[:, 2], R_bm[:, 0] * (1.0 if sec == "L" else -1.0)
+                case_centre = lip + out_sec * 0.22 + fwd * (size[2] / 2 - 0.08) + U * (size[1] / 2 + 0.01)
+            else:
+                # Hanging low from the hand: the case must clear the bumper, so step back until its front
+                # is 3 cm behind the car's rearmost point at the case's height and width.
+                hang = body.palm(sec, heads, W0, p0) - np.array([0.0, size[1] / 2 + 0.04, 0.0])
+                case = (box_mesh(size)[0] + hang) @ R_bm.T + origin
+                h_case, l_case = case @ U - ground, case @ L
+                near = ((vertices @ U - ground > h_case.min() - 0.05) & (vertices @ U - ground < h_case.max() + 0.05)
+                        & (proj_l > l_case.min() - 0.05) & (proj_l < l_case.max() + 0.05))
+                if near.any():
+                    origin = origin - max(0.0, (case @ F).max() - (proj_f[near].min() - 0.03)) * F
+            # The primary hand rests on the nearer of the lid edge and the boot lip.
+            shoulder = R_bm @ p0[body.bone(f"upperarm01.{s.primary}")] + origin
+            target = min((lid_edge, lip), key=lambda q: float(np.linalg.norm(q - shoulder)))
         # ---- fine: arm IK to the part target (body frame), then the secondary hand where the motion asks.
         targets_b = {s.primary: R_bm.T @ (target - origin)}
-        sec = "R" if s.primary == "L" else "L"
+        if case_centre is not None:
+            handle = case_centre + U * (s.luggage_size[1] / 2 + 0.02) - R_bm[:, 2] * (s.luggage_size[2] / 2 - 0.12)
+            targets_b[sec] = R_bm.T @ (handle - origin)
         if part == "bonnet" and frame.secondary_ik > 0.5:
             tb1 = targets_b[s.primary]
             cand_b = (closed[sel] - 0.06 * U - origin) @ R_bm  # body frame
@@ -371,6 +417,7 @@ def place_body(body: BodyModel, sample_fn, vertices: np.ndarray, faces: np.ndarr
         miss = max((np.linalg.norm(palms_b[sd] - tb) for sd, tb in targets_b.items()), default=0.0)
         if frame.primary_ik > 0.5 and miss > cfg.ik_tolerance:
             last_reason = f"hand misses its target by {miss:.3f} m"
+            rejected["reach"] += 1
             continue
         verts_b = body.skin(rest_v, heads, W, pj)
         posed = PosedBody(verts_b, pj, W, D, heads, body.keypoints(verts_b))
@@ -386,23 +433,29 @@ def place_body(body: BodyModel, sample_fn, vertices: np.ndarray, faces: np.ndarr
         exempt |= hand_mask
         if s.luggage_size is not None:
             v0, lug_f = box_mesh(s.luggage_size)
-            hang = palms_b[sec] - np.array([0.0, s.luggage_size[1] / 2 + 0.04, 0.0])
-            lug_v = (v0 + hang) @ R_bm.T + origin
+            if case_centre is not None:
+                lug_v = v0 @ R_bm.T + case_centre
+            else:
+                hang = palms_b[sec] - np.array([0.0, s.luggage_size[1] / 2 + 0.04, 0.0])
+                lug_v = (v0 + hang) @ R_bm.T + origin
             lug_pts, _ = sample_surface(lug_v, lug_f, 0.04)
             test_pts = np.concatenate([test_pts, lug_pts])
             exempt = np.concatenate([exempt, np.zeros(len(lug_pts), dtype=bool)])
             if ((lug_v @ U) - ground).min() < 0.0:
                 last_reason = "luggage below the ground"
+                rejected["luggage_ground"] += 1
                 continue
         bad = collider.penetrating(test_pts, cfg.tolerance, part_exempt=exempt)
         if bad.any():
             last_reason = f"{int(bad.sum())} body/luggage points penetrate the car"
+            rejected["collision"] += 1
             continue
         targets = {sd: R_bm @ tb + origin for sd, tb in targets_b.items()}
         palms = {sd: R_bm @ palms_b[sd] + origin for sd in targets_b}
         return Placement(placed, targets, palms, s, attempt, (R_bm, origin),
-                         lug_v, lug_f, ground)
-    raise PlacementError(f"{parts.model}/{part}: no valid placement in {cfg.max_tries} tries ({last_reason})")
+                         lug_v, lug_f, ground, extra={"rejected": dict(rejected)})
+    raise PlacementError(f"{parts.model}/{part}: no valid placement in {cfg.max_tries} tries "
+                         f"(rejected: {dict(rejected)}; last: {last_reason})")
 
 
 __all__ = ["CarCollider", "Placement", "PlacementConfig", "PlacementError", "place_body", "two_bone_ik",

@@ -95,7 +95,9 @@ _COLLIDERS: "OrderedDict[tuple, CarCollider]" = OrderedDict()
 
 def car_collider(car: VehicleInScene, part: str, max_cached: int = 32) -> CarCollider:
     """The collider of ``car`` with ``part`` movable, cached per (model, part) (building one takes ~0.5 s)."""
-    key = (car.name, len(car.vertices), len(car.faces), part)
+    # Procedural models of different worlds can share name and topology: key on the geometry too.
+    v = np.ascontiguousarray(car.vertices[:: max(1, len(car.vertices) // 64)], dtype=np.float64)
+    key = (car.name, len(car.vertices), len(car.faces), hash(v.tobytes()), part)
     if key in _COLLIDERS:
         _COLLIDERS.move_to_end(key)
         return _COLLIDERS[key]
@@ -198,3 +200,88 @@ def opened_car_mesh(vertices: np.ndarray, faces: np.ndarray, parts: PartAnnotati
     remap[vid] = len(vertices) + np.arange(len(vid))
     f[p.faces] = remap[f[p.faces]]
     return np.concatenate([np.asarray(vertices, dtype=np.float64), moved]), f
+
+
+@dataclass
+class PersonLabel:
+    """A person added to an edited scene, in the image's pixels (see :func:`add_people`).
+
+    Attributes:
+        car_index: index of the car interacted with (``Scene.cars``); part: its opened part;
+        label: the interaction (``get_in`` ...).
+        mask: (H, W) bool visible person pixels; object_mask: visible luggage pixels.
+        bbox: COCO ``[x, y, w, h]`` of ``mask``; area: its pixel count.
+        keypoints: (17, 3) float32 COCO ``[x, y, v]`` (2 visible, 1 hidden by a car, 0 outside the image).
+    """
+
+    car_index: int
+    part: str
+    label: str
+    mask: np.ndarray
+    object_mask: np.ndarray
+    bbox: list[float]
+    keypoints: np.ndarray
+    area: int
+
+
+def add_people(image: np.ndarray, state, K: np.ndarray, cars: list, candidates: list[tuple[int, str, float]],
+               p_human: float, rng: np.random.Generator, env: EnvMap | None, max_people: int = 2,
+               stats=None, config: HumanConfig | None = None) -> list[PersonLabel]:
+    """Add people interacting with opened parts of an edited scene (the VUS edit's ``p_human`` step).
+
+    Args:
+        image: (H, W, 3) uint8, modified in place.
+        state: the scene's final fragments (``augment.raster.Raster``: ``depth``, ``mesh_id`` = car index),
+            modified in place: person pixels get the person's depth and ``mesh_id`` -1, so the cars'
+            instance masks built from it lose what the person hides.
+        K: intrinsics. cars: ``Scene.cars`` (``vertices``, ``faces``, ``pose``, ``parts``, ``model``).
+        candidates: ``(car index, movable part, angle in radians)`` of every opened part.
+        p_human: probability that a car with an opened door/trunk/bonnet gets a person (one per car).
+        env: the edit's environment map (None: a default sky).
+        stats: a Counter to add ``people`` and ``people_failed`` (no valid placement) to.
+    """
+    from augment.camera import pose_to_rt
+    from augment.human.placement import PlacementError
+
+    by_car: dict[int, list[tuple[str, float]]] = {}
+    for i, part, angle in candidates:
+        if motions_for(part) and cars[i].parts is not None and part in cars[i].parts.parts:
+            by_car.setdefault(int(i), []).append((part, float(angle)))
+    if not by_car or p_human <= 0:
+        return []
+    cfg = config or HumanConfig()
+    body = load_body_model(cfg.asset)
+    order = sorted(by_car)
+    draws = rng.random(len(order))  # one draw per candidate car, in car order: reproducible
+    chosen = [i for i, d in zip(order, draws) if d < p_human]
+    if len(chosen) > max_people:
+        chosen = sorted(rng.choice(chosen, size=max_people, replace=False).tolist())
+    people = []
+    for i in chosen:
+        car = cars[i]
+        part, angle = by_car[i][int(rng.integers(len(by_car[i])))]
+        R, t = pose_to_rt(car.pose)
+        vehicle = VehicleInScene(car.model or f"car{i}", np.asarray(car.vertices, dtype=np.float64),
+                                 np.asarray(car.faces, dtype=np.int64), R, t, car.parts, annotation_id=i)
+        try:
+            res = add_human(image, state.depth, K, vehicle, part, angle, env, rng, cfg, body=body)
+        except PlacementError:
+            if stats is not None:
+                stats["people_failed"] += 1
+            continue
+        drawn = res.person_mask | res.object_mask
+        image[:] = res.image  # the person, the case and the contact shadow
+        state.depth[drawn] = res.depth[drawn]
+        state.mesh_id[drawn] = -1
+        people.append(PersonLabel(car_index=i, part=part, label=res.interaction["label"], mask=res.person_mask,
+                                  object_mask=res.object_mask, bbox=res.bbox,
+                                  keypoints=res.keypoints.astype(np.float32), area=int(res.person_mask.sum())))
+        if stats is not None:
+            stats["people"] += 1
+    # A later person may hide an earlier one: keep each mask to the pixels it still owns.
+    for k, p in enumerate(people):
+        for q in people[k + 1:]:
+            p.mask &= ~(q.mask | q.object_mask)
+        p.area = int(p.mask.sum())
+        p.bbox = mask_bbox(p.mask)
+    return people
