@@ -18,6 +18,7 @@ preview:
   poses_dir: ${paths.shared_dir}/apollocar3d/car_poses
   width: 1692             # source resolution (ApolloCar3D half resolution)
   p_edit: 1.0             # preview edits every eligible car (when augment.edit is set)
+  p_human: null           # null: augment.edit.p_human (augment=vus_vhi adds people); a number overrides it
   zoom: true              # crop each pair around the edited cars
   cell_width: 640         # width of each image in the grid
   out: ${paths.output_dir}/augment_preview.png
