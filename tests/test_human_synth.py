@@ -302,3 +302,44 @@ def test_vus_vhi_config_composes():
         cfg = compose("train", overrides=["augment=vus_vhi"])
     edit = EditConfig.from_dict(OmegaConf.to_container(cfg.augment.edit, resolve=True))
     assert edit.p_human > 0 and edit.warp == "inverse"  # vus.yaml's settings plus people
+
+
+# ------------------------------------------------------------- synthetic world: people in the test split
+def test_synthetic_test_split_with_people(tmp_path, body):
+    import json
+
+    from pycocotools.coco import COCO
+
+    from datamodules.synthetic import build_world
+    from datamodules.vus_coco import decode_segmentation
+    out = build_world(tmp_path / "w", progress=False, num_images=1, num_test_images=3, resolution=(640, 512),
+                      uncommon_fraction=1.0, people_fraction=1.0, workers=1, seed=1)
+    doc = json.loads((out / "vus_test.json").read_text())
+    COCO(str(out / "vus_test.json"))  # pycocotools loads it as is
+    anns = {a["id"]: a for a in doc["annotations"]}
+    persons = [a for a in doc["annotations"] if a["category_id"] == 3]
+    assert persons, "people_fraction=1 with every test car opened gave no person"
+    for p in persons:
+        car = anns[p["interaction"]["vehicle"]]
+        assert car["image_id"] == p["image_id"] and p["interaction"]["part"] in car["opened_parts"]
+        assert len(p["keypoints"]) == 51 and set(p["keypoints"][2::3]) <= {0, 1, 2}
+        H, W = 512, 640
+        pm = decode_segmentation(p["segmentation"], H, W, "person")
+        cm = decode_segmentation(car["segmentation"], H, W, "car")
+        assert pm.sum() == p["area"] and not (pm & cm).any()
+
+
+def test_world_without_people_keeps_its_cache_key():
+    """Default worlds (no people) hash as they did before the people settings existed: caches stay valid."""
+    import hashlib
+    import json
+    from dataclasses import asdict
+
+    from datamodules.synthetic.world import WORLD_FORMAT_VERSION, WorldSettings
+    s = WorldSettings()
+    d = asdict(s)
+    for k in ("workers", "people_fraction", "max_people"):
+        d.pop(k)
+    d["format"] = WORLD_FORMAT_VERSION
+    assert s.cache_key() == hashlib.sha256(json.dumps(d, sort_keys=True, default=list).encode()).hexdigest()[:20]
+    assert WorldSettings(people_fraction=0.5).cache_key() != s.cache_key()

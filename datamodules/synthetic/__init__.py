@@ -21,7 +21,10 @@ Output layout (``<out>/``)::
                                    segmentation (visible silhouette), area, iscrowd 0, segmentation_part (RLE
                                    of the visible pixels of parts in a non-default state, [] if none), states
                                    (12 ints), car_id, pose, car_index (position in car_poses), and
-                                   opened_parts {part: angle_deg}, lights [lit state items]
+                                   opened_parts {part: angle_deg}, lights [lit state items]; with
+                                   people_fraction > 0 also persons (category 3) interacting with truly
+                                   opened parts: bbox, RLE segmentation, keypoints (17 x 3 COCO, v = 1
+                                   behind a car), interaction {vehicle: car annotation id, part, label}
     world.json                     the settings the world was built with
     paired/<pair_id>/              only with paired=true, one folder per pair:
         closed.png                 the scene with every part closed (PNG, lossless, for PSNR/SSIM)

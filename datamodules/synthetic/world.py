@@ -20,7 +20,7 @@ from augment.camera import APOLLO_CAMERA_5, APOLLO_IMAGE_SIZE, scale_intrinsics
 from augment.parts import PartAnnotation, load_parts, save_parts
 from augment.raster import rasterize
 from augment.camera import model_to_camera
-from augment.vocab import CATEGORIES, CATEGORY_CAR, CATEGORY_CAR_UNCOMMON, PART_OPEN_STATE
+from augment.vocab import CATEGORIES, CATEGORY_CAR, CATEGORY_CAR_UNCOMMON, CATEGORY_PERSON, PART_OPEN_STATE
 from datamodules.apollo_models import APOLLO_CAR_MODELS
 from datamodules.apollocar3d import CarModel, CarPose, load_car_model, read_image, save_car_model, save_car_poses
 from datamodules.synthetic.cars import BODY_KINDS, make_car, real_model_materials
@@ -65,6 +65,11 @@ class WorldSettings:
     backgrounds_dir: str | None = None
     workers: int = 2
     pose_distribution: dict = field(default_factory=dict)  # PoseDistribution overrides
+    # VHI people in the test split (opt-in: 0 keeps the build as fast as without): the probability that a
+    # test car with an opened door, trunk or bonnet gets a person interacting with it (augment.human;
+    # needs the body asset, built on first use). At most ``max_people`` per image.
+    people_fraction: float = 0.0
+    max_people: int = 2
 
     @classmethod
     def from_dict(cls, d: dict) -> "WorldSettings":
@@ -91,6 +96,9 @@ class WorldSettings:
     def cache_key(self) -> str:
         d = asdict(self)
         d.pop("workers")  # output does not depend on the number of processes
+        if not d["people_fraction"]:  # worlds without people are the same as before these settings existed
+            d.pop("people_fraction")
+            d.pop("max_people")
         d["format"] = WORLD_FORMAT_VERSION
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=list).encode()).hexdigest()[:20]
 
@@ -245,11 +253,62 @@ def _render_job(job: tuple[str, int, str]) -> dict:
     if split == "paired":
         return _paired_job(scene, index, image_id)
     res = render_scene(scene)
+    people = _add_people(scene, res, index) if split == "test" and s.people_fraction > 0 else []
     out = {"split": split, "image_id": image_id, "jpg": _encode_jpg(res.image, s.jpeg_quality),
            "cars": _car_poses(scene, res)}
     if split == "test":
-        out["annotations"] = _coco_annotations(scene, res, s.min_area)
+        out["annotations"] = _coco_annotations(scene, res, s.min_area) + _person_annotations(people, s.min_area)
     return out
+
+
+def _add_people(scene: Scene, res: RenderResult, index: int) -> list:
+    """People interacting with the truly opened parts of the test cars (``people_fraction``), drawn into
+    ``res.image``; the cars' instance and part masks lose the pixels a person hides."""
+    from types import SimpleNamespace
+
+    from augment.human.synth import add_people
+    from augment.raster import Raster
+
+    s: WorldSettings = _WORKER["s"]
+    A: _Assets = _WORKER["assets"]
+    rng = np.random.default_rng(np.random.SeedSequence([s.seed, _SPLIT_CODE["test"], index, 3]))
+    cars = [SimpleNamespace(vertices=c.asset.model.vertices, faces=c.asset.model.faces, pose=c.pose,
+                            parts=c.asset.parts, model=A.names[c.asset.car_id]) for c in scene.cars]
+    opened = [(i, part, angle) for i, c in enumerate(scene.cars) for part, angle in c.opened.items()]
+    # Occluders are the cars and roadside structures; the road and sky are behind any person on the road.
+    r = res.raster
+    solid = r.mesh_id >= 0
+    state = Raster.empty(*r.depth.shape)
+    state.depth[solid] = r.depth[solid]
+    state.mesh_id[solid] = r.mesh_id[solid]
+    image = res.image.copy()
+    people = add_people(image, state, scene.K, cars, opened, s.people_fraction, rng, scene.env,
+                        max_people=s.max_people)
+    res.image[:] = image
+    for p in people:
+        hidden = p.mask | p.object_mask
+        for i in range(len(scene.cars)):
+            res.instance_masks[i] &= ~hidden
+            res.part_masks[i] &= ~hidden
+    return people
+
+
+def _person_annotations(people: list, min_area: int) -> list[dict]:
+    """VUS-format person annotations; ``interaction.vehicle`` is resolved to the car's id when written."""
+    from datamodules.vus_coco import encode_mask
+
+    anns = []
+    for p in people:
+        if p.area < min_area:
+            continue
+        kp = np.asarray(p.keypoints, dtype=np.float64)
+        anns.append({
+            "category_id": CATEGORY_PERSON, "bbox": [float(v) for v in p.bbox], "segmentation": encode_mask(p.mask),
+            "area": float(p.area), "iscrowd": 0, "keypoints": [v for x, y, vis in kp for v in (float(x), float(y), int(vis))],
+            "num_keypoints": int((kp[:, 2] > 0).sum()),
+            "interaction": {"vehicle_car_index": int(p.car_index), "part": p.part, "label": p.label},
+        })
+    return anns
 
 
 def _paired_job(scene: Scene, index: int, pair_id: str) -> dict:
@@ -359,8 +418,17 @@ def build_world(out_dir: str | Path, progress: bool = True, **settings) -> Path:
             save_car_poses(r["cars"], out / "test/car_poses" / f"{image_id}.json")
             img_id = len(test_images) + 1
             test_images.append({"id": img_id, "file_name": f"test/images/{image_id}.jpg", "width": W, "height": H})
+            car_ids = {}
             for a in r["annotations"]:
+                inter = a.get("interaction")
+                if inter is not None:  # a person: name its car by annotation id (dropped if the car was not kept)
+                    if inter["vehicle_car_index"] not in car_ids:
+                        continue
+                    a = {**a, "interaction": {"vehicle": car_ids[inter["vehicle_car_index"]], "part": inter["part"],
+                                              "label": inter["label"]}}
                 annotations.append({"id": len(annotations) + 1, "image_id": img_id, **a})
+                if "car_index" in a:
+                    car_ids[a["car_index"]] = len(annotations)
         elif not r.get("skip"):
             d = out / "paired" / image_id
             d.mkdir(parents=True, exist_ok=True)
