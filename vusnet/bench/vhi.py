@@ -12,6 +12,7 @@ per-stage medians), ``preview=FILE`` a PNG of a few humans, ``seed=S``.
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import cv2
@@ -84,6 +85,7 @@ def render_scene(model, parts, part: str, angle: float, pose: np.ndarray, K: np.
 
 def main(argv: list[str]) -> dict:
     from augment.human.body import load_body_model
+    from augment.human.placement import PlacementError
     from augment.human.synth import HumanConfig, VehicleInScene, add_human
 
     opts = parse_kv(argv, {"repeat": 10, "out": "", "preview": "", "seed": 0})
@@ -96,6 +98,8 @@ def main(argv: list[str]) -> dict:
     cases = [("door_fl", 0), ("trunk", 2), ("door_fl", 1), ("bonnet", 2)]
     per_stage: dict[str, list[float]] = {}
     totals: list[float] = []
+    failures: list[float] = []
+    tries: list[int] = []
     previews = []
     for part, pi in cases:
         pose = real_pose(*POSES[pi])
@@ -107,8 +111,14 @@ def main(argv: list[str]) -> dict:
         add_human(image, depth, K, car, part, angle, env, np.random.default_rng(999), cfg, car_mask=car_mask,
                   body=body)  # warm-up: numba, collider build
         for i in range(opts["repeat"]):
-            res = add_human(image, depth, K, car, part, angle, env, rng, cfg, car_mask=car_mask, body=body)
+            t0 = time.perf_counter()
+            try:
+                res = add_human(image, depth, K, car, part, angle, env, rng, cfg, car_mask=car_mask, body=body)
+            except PlacementError:  # counted, and its time goes into the failures' figure
+                failures.append((time.perf_counter() - t0) * 1e3)
+                continue
             totals.append(res.timings["total"])
+            tries.append(res.placement.tries)
             for k, v in res.timings.items():
                 if k != "total":
                     per_stage.setdefault(k, []).append(v)
@@ -116,10 +126,14 @@ def main(argv: list[str]) -> dict:
                 previews.append((image, res))
     stages = {k: median(v) for k, v in per_stage.items()}
     rows = [[k, v] for k, v in stages.items()] + [["total (ms per human)", median(totals)]]
-    print(f"VHI synthesis at {W}x{H}, {len(totals)} humans")
+    print(f"VHI synthesis at {W}x{H}, {len(totals)} humans, {len(failures)} placements failed "
+          f"(median {median(failures) if failures else 0:.0f} ms each); placement tries: median "
+          f"{median(tries):.0f}, max {max(tries)}")
     print_table(["stage", "median ms"], rows)
     result = {"image_size": [W, H], "humans": len(totals), "ms_per_human": {"median": median(totals),
-              "min": float(min(totals)), "max": float(max(totals))}, "stages_ms_median": stages}
+              "min": float(min(totals)), "max": float(max(totals))}, "stages_ms_median": stages,
+              "placement_failures": len(failures), "placement_tries_median": median(tries),
+              "paper_s_per_human": 3.6}
     write_json(result, "vhi", opts["out"] or None)
     if opts["preview"]:
         write_preview(previews, Path(opts["preview"]))
