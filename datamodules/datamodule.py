@@ -5,7 +5,9 @@ builds them in :meth:`setup`, so nothing heavy happens at config time. Adding a 
 (returning ``(image, target)`` pairs, see ``datamodules.sample.to_tensors``) and one YAML file.
 
 Training batches are indexed by ``(epoch, index)`` (:class:`~datamodules.augmented.EpochIndexSampler`),
-so an augmented sample depends only on ``(seed, epoch, index)``, not on the worker that makes it.
+so an augmented sample depends only on ``(seed, epoch, index)``, not on the worker that makes it. The
+training loader (:class:`ResumableLoader`) stores its place in the epoch in every checkpoint, so a fit
+resumed mid-epoch continues the same sample stream instead of starting the epoch again.
 """
 
 from __future__ import annotations
@@ -28,6 +30,33 @@ def _worker_init(worker_id: int) -> None:
 
     cv2.setNumThreads(1)
     torch.set_num_threads(1)
+
+
+class ResumableLoader(torch.utils.data.DataLoader):
+    """The training DataLoader over an :class:`EpochIndexSampler`, resumable mid-epoch.
+
+    Lightning saves :meth:`state_dict` in each checkpoint and hands it to :meth:`load_state_dict` when a
+    fit resumes, before the first iteration: the sampler then skips the batches the model already trained
+    on in that epoch (or moves to the next epoch when that one was complete). ``progress`` is set by the
+    DataModule: it returns ``(batches trained on this epoch, batches per epoch)`` from the trainer's loop
+    counters (the loader's own count would include Lightning's prefetched batch).
+    """
+
+    progress = None
+
+    def state_dict(self) -> dict:
+        done, total = self.progress() if self.progress is not None else (0, len(self))
+        return {"epoch": int(self.sampler.epoch), "batches_done": int(done), "complete": bool(done >= total)}
+
+    def load_state_dict(self, state: dict) -> None:
+        epoch, done = int(state["epoch"]), int(state["batches_done"])
+        if state.get("complete"):
+            self.sampler.set_epoch(epoch + 1)
+            self.sampler.skip = 0
+        else:
+            self.sampler.set_epoch(epoch)
+            self.sampler.skip = done * int(self.batch_size)
+        log.info("train loader resumed at epoch %d, batch %d", self.sampler.epoch, 0 if state.get("complete") else done)
 
 
 class VUSDataModule(L.LightningDataModule):
@@ -74,11 +103,15 @@ class VUSDataModule(L.LightningDataModule):
         for split in splits.get(stage, ("train", "val", "test")):
             self.dataset(split)
 
-    def _loader(self, dataset, batch_size: int, sampler=None) -> torch.utils.data.DataLoader:
-        return torch.utils.data.DataLoader(
+    def _loader(self, dataset, batch_size: int, sampler=None, cls=torch.utils.data.DataLoader, generator=None):
+        return cls(
             dataset, batch_size=batch_size, sampler=sampler, shuffle=False, num_workers=self.num_workers,
             collate_fn=collate, pin_memory=self.pin_memory, persistent_workers=self.persistent_workers,
-            worker_init_fn=_worker_init if self.num_workers > 0 else None)
+            worker_init_fn=_worker_init if self.num_workers > 0 else None, generator=generator)
+
+    def _train_progress(self) -> tuple[int, float]:
+        loop = self.trainer.fit_loop
+        return loop.epoch_loop.batch_progress.current.processed, self.trainer.num_training_batches
 
     def train_dataloader(self):
         ds = self.dataset("train")
@@ -87,7 +120,13 @@ class VUSDataModule(L.LightningDataModule):
         sampler = EpochIndexSampler(len(ds), shuffle=self.shuffle, seed=self.seed)
         if self.trainer is not None:
             sampler.set_epoch(self.trainer.current_epoch)
-        return self._loader(ds, self.batch_size, sampler)
+        # Its own generator: making an iterator draws the workers' base seed from it, not from the global
+        # torch RNG, which then depends only on training steps (and is restored exactly on resume).
+        loader = self._loader(ds, self.batch_size, sampler, cls=ResumableLoader,
+                              generator=torch.Generator().manual_seed(self.seed))
+        if self.trainer is not None:
+            loader.progress = self._train_progress
+        return loader
 
     def val_dataloader(self):
         ds = self.dataset("val")

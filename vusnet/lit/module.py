@@ -26,6 +26,30 @@ from vusnet.visualize import draw_prediction, draw_target
 log = logging.getLogger(__name__)
 
 
+def rng_states() -> dict:
+    """The global random states a training step draws from (torch CPU/CUDA, numpy, Python), as tensors and
+    plain values (checkpoints load with ``weights_only``)."""
+    import random
+
+    name, keys, pos, has_gauss, gauss = np.random.get_state()
+    states = {"torch": torch.get_rng_state(), "python": list(random.getstate()),
+              "numpy": [name, torch.from_numpy(keys.astype(np.int64)), int(pos), int(has_gauss), float(gauss)]}
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        states["cuda"] = torch.cuda.get_rng_state_all()
+    return states
+
+
+def set_rng_states(states: dict) -> None:
+    import random
+
+    torch.set_rng_state(states["torch"])
+    name, keys, pos, has_gauss, gauss = states["numpy"]
+    np.random.set_state((name, keys.numpy().astype(np.uint32), pos, has_gauss, gauss))
+    random.setstate(tuple(states["python"]))
+    if "cuda" in states and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(states["cuda"])
+
+
 def _plain(cfg: Any) -> Any:
     """OmegaConf containers -> plain Python (for hparams and kwargs)."""
     try:
@@ -67,6 +91,9 @@ class VUSLitModule(L.LightningModule):
             that many steps (0 disables).
         val_images, vis_score_thresh: prediction overlays of the first ``val_images`` validation images
             (a fixed set: the validation loader is not shuffled), detections above ``vis_score_thresh``.
+        grad_clip_norm: clip the gradients' global L2 norm to this value (None: no clipping; training a
+            backbone from scratch needs it, the paper's fine-tuning does not). The trainer's own
+            ``gradient_clip_val``, when set, takes precedence.
     """
 
     def __init__(
@@ -85,6 +112,7 @@ class VUSLitModule(L.LightningModule):
         train_image_every_n_steps: int = 100,
         val_images: int = 4,
         vis_score_thresh: float = 0.5,
+        grad_clip_norm: float | None = None,
     ):
         super().__init__()
         model_cfg = _plain(model) if isinstance(model, Mapping) else None
@@ -144,6 +172,22 @@ class VUSLitModule(L.LightningModule):
             self._log_images("train_samples", [draw_target(im, t) for im, t in zip(images[:n], targets[:n])])
         return loss
 
+    # ------------------------------------------------------------------------------------- resuming
+    # Checkpoints carry the global random states (RoI sampling draws from torch's), restored when the fit
+    # resumes, after the dataloaders are set up: the steps after a resume draw what an uninterrupted run
+    # would have drawn.
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        checkpoint["rng_states"] = rng_states()
+
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        self._rng_states_to_restore = checkpoint.get("rng_states")
+
+    def on_train_start(self) -> None:
+        states = getattr(self, "_rng_states_to_restore", None)
+        if states is not None:
+            set_rng_states(states)
+            self._rng_states_to_restore = None
+
     # ----------------------------------------------------------------------------------- evaluation
     def _eval_step(self, batch, batch_idx: int, evaluator: VUSEvaluator, stage: str) -> None:
         images, targets = self.unpack(batch)
@@ -198,6 +242,12 @@ class VUSLitModule(L.LightningModule):
         return [{k: v.detach().cpu() for k, v in p.items()} for p in self.model(images)]
 
     # ------------------------------------------------------------------------------------ optimiser
+    def configure_gradient_clipping(self, optimizer, gradient_clip_val=None, gradient_clip_algorithm=None):
+        if gradient_clip_val is None and self.hparams.get("grad_clip_norm"):
+            gradient_clip_val, gradient_clip_algorithm = float(self.hparams.grad_clip_norm), "norm"
+        self.clip_gradients(optimizer, gradient_clip_val=gradient_clip_val,
+                            gradient_clip_algorithm=gradient_clip_algorithm)
+
     def configure_optimizers(self):
         hp = self.hparams
         params = [p for p in self.model.parameters() if p.requires_grad]
