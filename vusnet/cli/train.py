@@ -2,12 +2,21 @@
 
     vusnet-train                                   # the CPU-sized default on the built-in synthetic world
     vusnet-train experiment=smoke                  # a 2-step fit + eval on a tiny world
-    vusnet-train -m experiment=cmp_ours_our_data,cmp_maskrcnn_our_data   # a sweep
+    vusnet-train -m experiment=cmp_ours_ours,cmp_maskrcnn_ours    # a sweep: outputs/multirun/<date>/<time>/<job>
+    vusnet-train -m hydra/launcher=local_parallel experiment=struct_single_frozen,struct_two_frozen
     vusnet-train resume=outputs/runs/2026-12-12/10-00-00 trainer.max_epochs=20
+    vusnet-train trainer=ddp trainer.devices=4     # DDP: every rank shares the run folder
 
 ``train(cfg)`` instantiates data, model, callbacks, loggers and trainer, fits, tests and returns the
-metrics (so a sweeper can optimise ``optimized_metric``). ``resume=<run dir>`` continues a run in place:
-its own saved config with new overrides applied, its last checkpoint, and its TensorBoard run.
+metrics (so a sweeper can optimise ``optimized_metric``). Each run folder gets ``status.json``
+(running / completed / failed with the error / interrupted) and, when it completes, ``metrics.json``.
+In a sweep a failing job is logged and recorded as failed and the sweep goes on; the sweep ends with a
+summary and exit status 1 when any job failed.
+
+``resume=<run dir>`` continues a run in place: its own saved config with new overrides applied (and
+printed), its last checkpoint (optimizer, LR schedulers, epoch, step, the training loader's place in the
+epoch, random states) and its TensorBoard run, from which events the killed process logged after that
+checkpoint are purged, so no step appears twice.
 """
 
 from __future__ import annotations
@@ -15,10 +24,15 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
+import socket
 import sys
+import time
+import traceback
 from pathlib import Path
 
 import hydra
+from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
 from vusnet.paths import CONF_DIR
@@ -34,6 +48,61 @@ HEADLINE_METRICS = ("bbox_map", "segm_map", "part_map", "state_match", "bbox_max
                     "bbox_map_car_uncommon", "segm_map_car_uncommon")
 
 
+#: Per-run status file (``running`` | ``completed`` | ``failed`` | ``interrupted``), read by vusnet-compare.
+STATUS_FILE = "status.json"
+#: Environment variables passed to processes this one starts (DDP ranks) or that it was started by.
+ENV_JOB_ARGV = "VUSNET_JOB_ARGV"            # the Hydra command line of this job, for DDP ranks of a sweep job
+ENV_RESUMED_OVERRIDES = "VUSNET_RESUMED_OVERRIDES"  # the overrides of the run being resumed
+
+
+def _global_rank() -> int:
+    from lightning.pytorch.utilities import rank_zero_only
+
+    return int(getattr(rank_zero_only, "rank", 0) or 0)
+
+
+def write_status(run_dir: Path, status: str, **fields) -> None:
+    """Write ``status.json`` in a run folder (rank zero only), keeping the fields written earlier."""
+    if _global_rank() != 0:
+        return
+    path = Path(run_dir) / STATUS_FILE
+    old = {}
+    if path.is_file():
+        try:
+            old = json.loads(path.read_text())
+        except json.JSONDecodeError:
+            old = {}
+    old.update(fields, status=status, updated=time.strftime("%Y-%m-%d %H:%M:%S"))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(old, indent=2, default=str))
+
+
+def _in_multirun() -> bool:
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    return HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
+
+
+def _export_job_argv(output_dir: Path) -> None:
+    """Give DDP ranks started by Lightning (which re-runs this command) the command line of this one job.
+
+    Lightning re-runs ``sys.argv`` plus ``hydra.run.dir``; in a sweep that would start the whole sweep again
+    in every rank, so the ranks read this job's own overrides and folder from the environment instead.
+    """
+    from hydra.core.hydra_config import HydraConfig
+
+    if not _in_multirun():
+        return
+    hc = HydraConfig.get()
+    skip = ("hydra.run.", "hydra.sweep.", "hydra.mode", "hydra.job.num", "hydra.job.id", "hydra/launcher",
+            "hydra/sweeper", "hydra.launcher.", "hydra.sweeper.")
+    argv = [a for a in sys.argv[1:] if a.startswith(("--config-path", "--config-name", "--config-dir", "-cp", "-cn"))]
+    argv += list(hc.overrides.task) + [o for o in hc.overrides.hydra if not o.startswith(skip)]
+    argv.append(f"hydra.run.dir={output_dir}")
+    os.environ[ENV_JOB_ARGV] = json.dumps(argv)
+
+
 def _instantiate_all(group: DictConfig | None) -> list:
     from hydra.utils import instantiate
 
@@ -45,7 +114,8 @@ def _instantiate_all(group: DictConfig | None) -> list:
 def _checkpoint_step(ckpt_path: Path) -> int:
     import torch
 
-    return int(torch.load(ckpt_path, map_location="cpu", weights_only=False).get("global_step", 0))
+    ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=True, mmap=True)
+    return int(ckpt.get("global_step", 0))
 
 
 def _flat_metrics(metrics: dict) -> dict[str, float]:
@@ -68,15 +138,22 @@ def train(cfg: DictConfig) -> dict[str, float]:
     output_dir = Path(cfg.paths.output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
     ckpt_path = cfg.get("ckpt_path")
+    step = 0
     if ckpt_path:
         ckpt_path = Path(ckpt_path)
         if not ckpt_path.is_file():
             raise FileNotFoundError(f"ckpt_path={ckpt_path}: no such checkpoint")
+        step = _checkpoint_step(ckpt_path)
         if "tensorboard" in (cfg.get("logger") or {}):
-            # Events logged after the checkpoint by the run we continue are dropped, so no step repeats.
+            # The first step after the checkpoint is logged as step `global_step`: events the run we
+            # continue logged from there on are purged, so no step repeats.
             OmegaConf.set_struct(cfg, False)
-            cfg.logger.tensorboard.purge_step = _checkpoint_step(ckpt_path) + 1
+            cfg.logger.tensorboard.purge_step = step
             OmegaConf.set_struct(cfg, True)
+    write_status(output_dir, "running", pid=os.getpid(), host=socket.gethostname(),
+                 started=time.strftime("%Y-%m-%d %H:%M:%S"), resumed_from=str(ckpt_path) if ckpt_path else None,
+                 resumed_at_step=step if ckpt_path else None)
+    _export_job_argv(output_dir)
 
     log.info("data: %s", cfg.data.get("_target_"))
     datamodule = instantiate(cfg.data)
@@ -94,6 +171,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
             metrics.update(_flat_metrics(d))
     if trainer.is_global_zero:
         (output_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True))
+        write_status(output_dir, "completed", global_step=int(trainer.global_step), epoch=int(trainer.current_epoch))
         ckpt_dir = next((c.dirpath for c in callbacks if getattr(c, "dirpath", None)), None)
         print(f"\nrun folder:   {output_dir}")
         print(f"checkpoints:  {ckpt_dir}")
@@ -106,24 +184,86 @@ def train(cfg: DictConfig) -> dict[str, float]:
     return metrics
 
 
-def optimized_value(cfg: DictConfig, metrics: dict) -> float | None:
+def optimized_value(cfg: DictConfig, metrics: dict | None) -> float | None:
+    """The value of ``optimized_metric`` for a sweeper; NaN when it is missing (Optuna records the trial
+    as failed and goes on), None when no metric is optimised."""
     name = cfg.get("optimized_metric")
     if not name:
         return None
+    if metrics is None:
+        return float("nan")
     if name not in metrics or metrics[name] is None:
         log.warning("optimized_metric %s was not logged; available: %s", name, sorted(metrics))
-        return None
+        return float("nan")
     return metrics[name]
+
+
+def _record_resumed_overrides() -> None:
+    """After a resume, ``.hydra/overrides.yaml`` lists the run's original overrides and the new ones."""
+    from hydra.core.hydra_config import HydraConfig
+
+    original = os.environ.pop(ENV_RESUMED_OVERRIDES, None)
+    if original is None or not HydraConfig.initialized() or _global_rank() != 0:
+        return
+    hc = HydraConfig.get()
+    if not hc.output_subdir:
+        return
+    new = [o for o in hc.overrides.task if not o.startswith("++ckpt_path=")]
+    path = Path(hc.runtime.output_dir) / hc.output_subdir / "overrides.yaml"
+    OmegaConf.save(OmegaConf.create(json.loads(original) + new), path)
 
 
 @hydra.main(config_path=str(CONF_DIR), config_name="train", version_base="1.3")
 def _hydra_main(cfg: DictConfig) -> float | None:
-    return optimized_value(cfg, train(cfg))
+    output_dir = Path(cfg.paths.output_dir)
+    _record_resumed_overrides()
+    try:
+        metrics = train(cfg)
+    except KeyboardInterrupt:
+        write_status(output_dir, "interrupted")
+        raise
+    except Exception as e:  # noqa: BLE001 - a sweep records the failed job and goes on
+        root = e
+        while root.__cause__ is not None:  # Hydra's InstantiationException wraps the real error
+            root = root.__cause__
+        write_status(output_dir, "failed", error=f"{type(root).__name__}: {root}", traceback=traceback.format_exc())
+        if not _in_multirun():
+            raise
+        log.exception("job %s failed (recorded in %s); the sweep goes on", output_dir, output_dir / STATUS_FILE)
+        return optimized_value(cfg, None)
+    return optimized_value(cfg, metrics)
+
+
+class SweepSummary(Callback):
+    """Hydra callback: at the end of a sweep, list each job's status; exit status 1 if any job failed."""
+
+    def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
+        sweep_dir = Path(config.hydra.sweep.dir)
+        jobs = sorted((d for d in sweep_dir.iterdir() if (d / ".hydra").is_dir()),
+                      key=lambda d: (not d.name.isdigit(), int(d.name) if d.name.isdigit() else 0, d.name))
+        failed = []
+        print(f"\nsweep {sweep_dir}: {len(jobs)} jobs")
+        for d in jobs:
+            st = {}
+            if (d / STATUS_FILE).is_file():
+                st = json.loads((d / STATUS_FILE).read_text())
+            status = st.get("status", "unknown")
+            error = (st.get("error") or "").splitlines()
+            print(f"  {d.name}: {status}" + (f"  ({error[0]})" if error else ""))
+            if status != "completed":
+                failed.append(d)
+        print(f"compare: vusnet-compare {sweep_dir}")
+        if failed:
+            print(f"{len(failed)} of {len(jobs)} jobs did not complete: see status.json and train.log in "
+                  + ", ".join(str(d) for d in failed))
+            sys.exit(1)
 
 
 def resume_argv(argv: list[str]) -> list[str]:
     """Rewrite ``resume=<run dir> [overrides]`` into a Hydra command line continuing that run in place."""
     rest = [a for a in argv if not a.startswith("resume=")]
+    if any(a in ("-m", "--multirun") for a in rest):
+        raise SystemExit("resume=<run dir> continues one run: it cannot be combined with -m/--multirun")
     run_dir = Path(next(a for a in argv if a.startswith("resume=")).split("=", 1)[1]).resolve()
     config = run_dir / ".hydra" / "config.yaml"
     if not config.is_file():
@@ -132,18 +272,33 @@ def resume_argv(argv: list[str]) -> list[str]:
     if not last.is_file():
         raise SystemExit(f"resume={run_dir}: no checkpoints/last.ckpt to continue from")
     overrides = [a for a in rest if not a.startswith("-")]
-    if overrides:
-        print(f"resuming {run_dir} with overrides: {' '.join(overrides)}")
-    else:
-        print(f"resuming {run_dir}")
+    stored = OmegaConf.load(config)
+    print(f"resuming {run_dir} from {last}")
+    for o in overrides:
+        key, _, value = o.lstrip("+~").partition("=")
+        before = OmegaConf.select(stored, key, default="<unset>", throw_on_resolution_failure=False)
+        print(f"  override {key}: {before} -> {value}")
+    original = run_dir / ".hydra" / "overrides.yaml"
+    original = OmegaConf.to_container(OmegaConf.load(original)) if original.is_file() else []
+    os.environ[ENV_RESUMED_OVERRIDES] = json.dumps([o for o in original if not o.startswith("++ckpt_path=")])
     return [f"--config-path={run_dir / '.hydra'}", "--config-name=config",
             f"hydra.run.dir={run_dir}", f"hydra.searchpath=[file://{CONF_DIR}]",
             f"++ckpt_path={last}", *rest]
 
 
+def ddp_rank_argv(argv: list[str]) -> list[str]:
+    """The command line of a DDP rank Lightning started for a sweep job: that job's, plus Lightning's
+    per-rank log name (no second ``.hydra`` folder)."""
+    job = json.loads(os.environ[ENV_JOB_ARGV])
+    tail = [a for a in argv if a.startswith(("hydra.job.name=", "hydra.output_subdir="))]
+    return [*job, *tail]
+
+
 def main() -> None:
     argv = sys.argv[1:]
-    if any(a.startswith("resume=") for a in argv):
+    if os.environ.get(ENV_JOB_ARGV) and os.environ.get("LOCAL_RANK", "0") != "0":
+        sys.argv = [sys.argv[0], *ddp_rank_argv(argv)]
+    elif any(a.startswith("resume=") for a in argv):
         sys.argv = [sys.argv[0], *resume_argv(argv)]
     _hydra_main()
 
