@@ -6,3 +6,5 @@ defaults:
 model:
   model: {backbones: single_trainable, part_head: false, state_head: none}
 optimized_metric: val/bbox_max_iou
+# Where this run sits in the paper's tables (vusnet-compare).
+paper: {table: comparison, row: "Mask-RCNN + Editing Data"}

@@ -6,3 +6,5 @@ defaults:
 model:
   model: {backbones: two_frozen, part_head: true, state_head: mask_branch}
 optimized_metric: val/bbox_max_iou
+# Where this run sits in the paper's tables (vusnet-compare).
+paper: {table: comparison, row: "Our Network + Our Data"}

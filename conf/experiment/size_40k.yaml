@@ -2,4 +2,7 @@
 # Training-set size: 40K source images in the paper, times size_factor (default 0.01: 400 images).
 size_factor: 0.01
 data:
-  world: {num_images: ${scaled:40000,${size_factor}}}
+  world:
+    num_images: ${scaled:40000,${size_factor}}
+# Where this run sits in the paper's tables (vusnet-compare).
+paper: {table: size, row: "40K"}

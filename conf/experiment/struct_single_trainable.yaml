@@ -2,3 +2,5 @@
 # Network-structure table: backbones=single_trainable, every head on, trained on our data.
 model:
   model: {backbones: single_trainable}
+# Where this run sits in the paper's tables (vusnet-compare).
+paper: {table: structure, row: "S. B. Retrained"}
