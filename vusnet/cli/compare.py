@@ -1,14 +1,19 @@
 """``vusnet-compare RUN_OR_SWEEP_DIR... [--table NAME] [--metrics a,b] [--out DIR]``: compare runs.
 
-Reads each run's ``metrics.json`` and ``.hydra/config.yaml`` (a sweep folder contributes every numbered
-job under it), prints a markdown table in the layout of the paper's tables, lists the configuration
-values that differ between the runs, and writes ``compare.csv`` and ``compare.png`` (bars per run, or
-metric against training-set size for ``--table size``). A metric a run did not log shows as ``missing``,
-never as zero; a run whose job failed (no metrics.json) is listed as failed.
+Reads each run's ``metrics.json``, ``status.json`` and ``.hydra/`` (a sweep folder contributes every
+numbered job under it), prints a markdown table in the layout of the paper's tables, lists the overrides
+and configuration values that differ between the runs, and writes ``compare.csv`` (one row per run) and
+``compare.png`` (bars per run, or metric against training-set size for ``--table size``). A metric a run
+did not log shows as ``missing``, never as zero; a run whose job failed shows as ``failed`` (its error is
+listed), one that has not finished (still running, or killed) as ``incomplete``.
 
-Tables (``--table``): ``comparison`` (max-IoU 2D detection / instance segmentation, the paper's baseline
-comparison), ``ablation`` (detection, instance, part mAP, state match), ``size`` (the same against the
-number of training images), ``auto`` (ablation columns).
+Tables (``--table``; ``auto`` takes the one the runs' experiments name in ``paper.table``):
+``comparison`` (methods x max-IoU 2D detection / instance segmentation, the baseline comparison),
+``ablation`` (methods x detection, instance, part mAP, state match: the data-pipeline ablation),
+``structure`` and ``envmap`` (tasks x runs, as the paper prints the network-structure and
+environment-map tables), ``size`` (runs with their number of training images; the plot is metric against
+size). Rows are named by each experiment's ``paper.row`` (e.g. "Mask-RCNN + Our Data"), else by the
+experiment or the overrides.
 """
 
 from __future__ import annotations
@@ -22,22 +27,52 @@ from pathlib import Path
 
 import yaml
 
+_MAP_COLUMNS = [("Detection", "test/bbox_map"), ("Instance Seg.", "test/segm_map"), ("Part Seg.", "test/part_map"),
+                ("State Desc.", "test/state_match")]
 TABLES = {
     "comparison": [("2D Det. (IoU)", "test/bbox_max_iou"), ("Ins. Seg. (IoU)", "test/segm_max_iou")],
-    "ablation": [("Detection", "test/bbox_map"), ("Instance Seg.", "test/segm_map"), ("Part Seg.", "test/part_map"),
-                 ("State Desc.", "test/state_match")],
+    "ablation": _MAP_COLUMNS,
+    "structure": [("Detection (mAP)", "test/bbox_map"), ("Ins. Seg. (mAP)", "test/segm_map"),
+                  ("Part Seg. (mAP)", "test/part_map"), ("State Description", "test/state_match")],
+    "envmap": [("2D Detection (mAP)", "test/bbox_map"), ("Ins. Seg. (mAP)", "test/segm_map"),
+               ("Part Seg. (mAP)", "test/part_map"), ("State Description", "test/state_match")],
+    "size": _MAP_COLUMNS,
 }
-TABLES["size"] = TABLES["ablation"]
-TABLES["auto"] = TABLES["ablation"]
+#: Tables the paper prints with tasks as rows and runs as columns.
+TRANSPOSED = {"structure", "envmap"}
+#: The first header cell of each table.
+FIRST_HEADER = {"comparison": "Methods", "ablation": "Fine-Grained Vehicle Perception", "structure": "Tasks",
+                "envmap": "Tasks", "size": "Training data"}
+#: ``paper.row`` order within each table (the paper's row order).
+ROW_ORDER = {
+    "comparison": ["Mask-RCNN + Existing Data", "Mask-RCNN + Editing Data", "Mask-RCNN + Our Data",
+                   "Mask-RCNN + Rendering Data", "Our Network + Existing Data", "Our Network + Editing Data",
+                   "Our Network + Rendering Data", "Our Network + Our Data"],
+    "ablation": ["VUS Data", "VUS Data + VUS Network", "VUS Data + VHI Data + VUS Network"],
+    "structure": ["S. B. Retrained", "S. B. Frozen", "T. B. Frozen"],
+    "envmap": ["w/o Env. Map", "with Env. Map"],
+}
 
 
 @dataclass
 class Run:
     path: Path
     name: str
-    metrics: dict | None  # None: the job failed before writing metrics
+    metrics: dict | None  # None: the job failed or has not finished (no metrics.json)
     config: dict = field(default_factory=dict)
     overrides: list[str] = field(default_factory=list)
+    status: dict = field(default_factory=dict)  # status.json (status, error, ...); {} for older runs
+
+    @property
+    def state(self) -> str:
+        """``completed`` | ``failed`` | ``incomplete`` (running, killed or interrupted)."""
+        if self.metrics is not None:
+            return "completed"
+        return "failed" if self.status.get("status", "failed") == "failed" else "incomplete"
+
+    @property
+    def paper(self) -> dict:
+        return self.config.get("paper") or {}
 
 
 def _flatten(d, prefix: str = "") -> dict:
@@ -68,19 +103,65 @@ def find_runs(paths: list[str]) -> list[Run]:
         for d in candidates:
             mfile = d / "metrics.json"
             metrics = json.loads(mfile.read_text()) if mfile.is_file() else None
+            sfile = d / "status.json"
+            status = json.loads(sfile.read_text()) if sfile.is_file() else {}
             overrides = _read_yaml(d / ".hydra" / "overrides.yaml") or []
             config = _read_yaml(d / ".hydra" / "config.yaml") or {}
-            exp = next((o.split("=", 1)[1] for o in overrides if o.startswith("experiment=")), None)
-            name = exp or (" ".join(o for o in overrides if not o.startswith(("hydra.", "++ckpt_path"))) or d.name)
-            runs.append(Run(path=d, name=name, metrics=metrics, config=config, overrides=overrides))
+            runs.append(Run(path=d, name="", metrics=metrics, config=config, overrides=overrides, status=status))
+    _name_runs(runs)
     return runs
+
+
+def _name_runs(runs: list[Run]) -> None:
+    """Row names: ``paper.row``, else the experiment, else the overrides; the overrides that differ
+    between runs of the same name are appended, then the folder, so no two rows read the same."""
+    for r in runs:
+        exp = next((o.split("=", 1)[1] for o in r.overrides if o.startswith("experiment=")), None)
+        r.name = r.paper.get("row") or exp or (" ".join(_own_overrides(r)) or r.path.name)
+    for name in {r.name for r in runs}:
+        same = [r for r in runs if r.name == name]
+        if len(same) < 2:
+            continue
+        shared = set.intersection(*(set(_own_overrides(r)) for r in same))
+        for r in same:
+            extra = [o for o in _own_overrides(r) if o not in shared and not o.startswith("experiment=")]
+            r.name = f"{name} ({' '.join(extra)})" if extra else name
+        if len({r.name for r in same}) < len(same):
+            for r in same:
+                r.name = f"{r.name} [{r.path.name}]"
+
+
+def _own_overrides(run: Run) -> list[str]:
+    return [o for o in run.overrides if not o.startswith(("hydra.", "++ckpt_path"))]
+
+
+def differing_overrides(runs: list[Run]) -> list[tuple[Run, list[str]]]:
+    """Each run's command-line overrides that not every run shares."""
+    if not runs:
+        return []
+    shared = set.intersection(*(set(_own_overrides(r)) for r in runs))
+    return [(r, [o for o in _own_overrides(r) if o not in shared]) for r in runs]
+
+
+def pick_table(runs: list[Run]) -> str:
+    """The paper table all runs belong to (``paper.table``), else ``ablation``."""
+    tables = {r.paper.get("table") for r in runs}
+    return tables.pop() if len(tables) == 1 and None not in tables and next(iter(tables)) in TABLES else "ablation"
+
+
+def order_runs(runs: list[Run], table: str) -> list[Run]:
+    """The paper's row order for its own rows (stable otherwise); sizes ascending in the size table."""
+    if table == "size":
+        return sorted(runs, key=lambda r: (train_size(r) is None, train_size(r) or 0))
+    order = ROW_ORDER.get(table, [])
+    return sorted(runs, key=lambda r: order.index(r.paper.get("row")) if r.paper.get("row") in order else len(order))
 
 
 def differing_values(runs: list[Run]) -> dict[str, list]:
     """Config keys whose values differ between runs (paths and seeds of outputs excluded)."""
     flats = [_flatten(r.config) for r in runs]
     keys = sorted(set().union(*flats)) if flats else []
-    skip = ("paths.", "hydra.", "logger.", "callbacks.")
+    skip = ("paths.", "hydra.", "logger.", "callbacks.", "paper.", "ckpt_path")
     out = {}
     for k in keys:
         if k.startswith(skip):
@@ -108,13 +189,21 @@ def train_size(run: Run) -> int | None:
 
 
 def table_rows(runs: list[Run], columns: list[tuple[str, str]]) -> list[list]:
+    """One row per run: its name and a cell per column (a value, ``missing``, ``failed`` or ``incomplete``)."""
     rows = []
     for r in runs:
         if r.metrics is None:
-            rows.append([r.name] + ["failed"] * len(columns))
+            rows.append([r.name] + [r.state] * len(columns))
         else:
             rows.append([r.name] + [_cell(r.metrics.get(key)) for _, key in columns])
     return rows
+
+
+def transpose(header: list[str], rows: list[list], first: str) -> tuple[list[str], list[list]]:
+    """Runs as columns, metrics as rows (the paper's structure / env-map tables)."""
+    new_header = [first] + [str(row[0]) for row in rows]
+    new_rows = [[label] + [row[j] for row in rows] for j, label in enumerate(header[1:], start=1)]
+    return new_header, new_rows
 
 
 def markdown(header: list[str], rows: list[list]) -> str:
@@ -144,10 +233,17 @@ def plot(runs: list[Run], columns, table: str, path: Path) -> None:
             xs, ys = [], []
             for i, r in enumerate(runs):
                 v = None if r.metrics is None else r.metrics.get(key)
-                if v is not None:  # missing metrics are not drawn as zero-height bars
+                if v is not None:  # missing metrics are not drawn as zero-height bars: they are written
                     xs.append(i + j * width)
                     ys.append(v)
+                elif r.metrics is not None:
+                    ax.text(i + j * width, 0, "missing", rotation=90, ha="center", va="bottom", fontsize=7,
+                            color="gray")
             ax.bar(xs, ys, width=width, label=label)
+        for i, r in enumerate(runs):
+            if r.metrics is None:
+                ax.text(i + width * (len(columns) - 1) / 2, 0, r.state, rotation=90, ha="center", va="bottom",
+                        fontsize=9, color="firebrick")
         ax.set_xticks([i + width * (len(columns) - 1) / 2 for i in range(len(runs))])
         ax.set_xticklabels([r.name for r in runs], rotation=20, ha="right", fontsize=8)
     ax.set_ylabel("score")
@@ -161,21 +257,38 @@ def plot(runs: list[Run], columns, table: str, path: Path) -> None:
 def main(argv: list[str] | None = None) -> str:
     ap = argparse.ArgumentParser(prog="vusnet-compare", description=__doc__.split("\n\n")[0])
     ap.add_argument("runs", nargs="+", help="run folders or sweep folders")
-    ap.add_argument("--table", default="auto", choices=sorted(TABLES))
+    ap.add_argument("--table", default="auto", choices=["auto", *sorted(TABLES)])
     ap.add_argument("--metrics", default="", help="comma-separated metric keys (overrides --table columns)")
     ap.add_argument("--out", default="", help="folder for compare.csv / compare.png (default: the first argument)")
     args = ap.parse_args(argv)
     runs = find_runs(args.runs)
-    columns = [(k, k) for k in args.metrics.split(",") if k] if args.metrics else TABLES[args.table]
-    header = ["Method"] + [label for label, _ in columns]
+    table = pick_table(runs) if args.table == "auto" else args.table
+    runs = order_runs(runs, table)
+    columns = [(k, k) for k in args.metrics.split(",") if k] if args.metrics else TABLES[table]
+    header = [FIRST_HEADER[table]] + [label for label, _ in columns]
     rows = table_rows(runs, columns)
-    if args.table == "size":
+    if table == "size":
         header.insert(1, "train images")
         for row, r in zip(rows, runs):
             row.insert(1, train_size(r) or "missing")
+    csv_header, csv_rows = list(header), [list(row) for row in rows]
+    if table in TRANSPOSED and not args.metrics:
+        header, rows = transpose(header, rows, FIRST_HEADER[table])
     text = markdown(header, rows)
-    diff = differing_values(runs)
+    print(f"table: {table}\n")
     print(text)
+    problems = [r for r in runs if r.state != "completed"]
+    if problems:
+        print("\nruns without metrics:")
+        for r in problems:
+            why = r.status.get("error") or ("no status.json" if not r.status else f"status {r.status.get('status')}")
+            print(f"  {r.name}: {r.state} ({why}) {r.path}")
+    over = [(r, o) for r, o in differing_overrides(runs) if o]
+    if over:
+        print("\noverrides that differ between these runs:")
+        for r, o in over:
+            print(f"  {r.name}: {' '.join(o)}")
+    diff = differing_values(runs)
     if diff:
         print("\nsettings that differ between these runs:")
         for k, vals in diff.items():
@@ -184,10 +297,10 @@ def main(argv: list[str] | None = None) -> str:
     out.mkdir(parents=True, exist_ok=True)
     with (out / "compare.csv").open("w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(header + ["path"])
-        for row, r in zip(rows, runs):
-            w.writerow(row + [str(r.path)])
-    plot(runs, columns, args.table, out / "compare.png")
+        w.writerow(csv_header + ["status", "path"])
+        for row, r in zip(csv_rows, runs):
+            w.writerow(row + [r.state, str(r.path)])
+    plot(runs, columns, table, out / "compare.png")
     print(f"\nwrote {out / 'compare.csv'} and {out / 'compare.png'}")
     return text
 
