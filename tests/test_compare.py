@@ -3,7 +3,7 @@ import json
 
 import yaml
 
-from vusnet.cli.compare import main
+from vusnet.cli.compare import compare
 
 
 def _run(d, exp, metrics, max_images=None):
@@ -21,7 +21,7 @@ def test_compare_table_missing_and_failed(tmp_path, capsys):
     _run(sweep / "0", "a", {"test/bbox_map": 0.5, "test/segm_map": 0.25, "test/state_match": 0.9}, 50)
     _run(sweep / "1", "b", {"test/bbox_map": 0.75}, 100)
     _run(sweep / "2", "c", None)
-    text = main([str(sweep), "--table", "ablation"])
+    text = compare([str(sweep), "--table", "ablation"])
     lines = text.splitlines()
     assert lines[2] == "| a | 0.500 | 0.250 | missing | 0.900 |"
     assert lines[3] == "| b | 0.750 | missing | missing | missing |"
@@ -32,5 +32,47 @@ def test_compare_table_missing_and_failed(tmp_path, capsys):
     rows = list(csv.reader((sweep / "compare.csv").open()))
     assert rows[1][:5] == ["a", "0.500", "0.250", "missing", "0.900"]
     assert (sweep / "compare.png").stat().st_size > 1000
-    size = main([str(sweep), "--table", "size"])
+    size = compare([str(sweep), "--table", "size"])
     assert "| a | 50 | 0.500" in size
+
+
+def _paper_run(d, exp, table, row, metrics, status=None):
+    _run(d, exp, metrics)
+    cfg = yaml.safe_load((d / ".hydra" / "config.yaml").read_text())
+    cfg["paper"] = {"table": table, "row": row}
+    (d / ".hydra" / "config.yaml").write_text(yaml.safe_dump(cfg))
+    if status is not None:
+        (d / "status.json").write_text(json.dumps(status))
+
+
+def test_compare_paper_tables_layout_and_incomplete_runs(tmp_path, capsys):
+    """The structure table as the paper prints it (tasks x runs, its column order), from the runs'
+    paper.table/paper.row; a killed run is incomplete, a failed one failed with its error."""
+    sweep = tmp_path / "sweep"
+    _paper_run(sweep / "0", "struct_two_frozen", "structure", "T. B. Frozen",
+               {"test/bbox_map": 0.7, "test/segm_map": 0.5, "test/part_map": 0.25, "test/state_match": 0.875})
+    _paper_run(sweep / "1", "struct_single_trainable", "structure", "S. B. Retrained", None,
+               {"status": "running", "pid": 1})
+    _paper_run(sweep / "2", "struct_single_frozen", "structure", "S. B. Frozen", None,
+               {"status": "failed", "error": "RuntimeError: out of memory"})
+    lines = compare([str(sweep)]).splitlines()
+    assert lines[0] == "| Tasks | S. B. Retrained | S. B. Frozen | T. B. Frozen |"
+    assert lines[2] == "| Detection (mAP) | incomplete | failed | 0.700 |"
+    assert lines[5] == "| State Description | incomplete | failed | 0.875 |"
+    out = capsys.readouterr().out
+    assert out.startswith("table: structure")
+    assert "S. B. Frozen: failed (RuntimeError: out of memory)" in out
+    rows = list(csv.reader((sweep / "compare.csv").open()))
+    assert rows[0][0] == "Tasks" and [r[0] for r in rows[1:]] == ["S. B. Retrained", "S. B. Frozen", "T. B. Frozen"]
+    assert [r[-2] for r in rows[1:]] == ["incomplete", "failed", "completed"]
+
+
+def test_compare_comparison_table_rows_in_the_papers_order(tmp_path):
+    sweep = tmp_path / "sweep"
+    _paper_run(sweep / "0", "cmp_ours_ours", "comparison", "Our Network + Our Data",
+               {"test/bbox_max_iou": 0.862, "test/segm_max_iou": 0.815})
+    _paper_run(sweep / "1", "cmp_maskrcnn_existing", "comparison", "Mask-RCNN + Existing Data",
+               {"test/bbox_max_iou": 0.751})
+    lines = compare([str(sweep)]).splitlines()
+    assert lines[0] == "| Methods | 2D Det. (IoU) | Ins. Seg. (IoU) |"
+    assert lines[2:] == ["| Mask-RCNN + Existing Data | 0.751 | missing |", "| Our Network + Our Data | 0.862 | 0.815 |"]

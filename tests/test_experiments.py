@@ -219,10 +219,10 @@ def test_sweep_records_the_failed_job_and_goes_on(sweep):
 
 @pytest.mark.slow
 def test_compare_on_the_sweep(sweep, capsys):
-    from vusnet.cli.compare import main
+    from vusnet.cli.compare import compare
 
     sweep_dir, _ = sweep
-    text = main([str(sweep_dir), "--table", "comparison"])
+    text = compare([str(sweep_dir), "--table", "comparison"])
     lines = text.splitlines()
     assert lines[0] == "| Methods | 2D Det. (IoU) | Ins. Seg. (IoU) |"
     metrics = json.loads((sweep_dir / "0" / "metrics.json").read_text())

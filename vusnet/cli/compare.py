@@ -239,13 +239,17 @@ def plot(runs: list[Run], columns, table: str, path: Path) -> None:
                 elif r.metrics is not None:
                     ax.text(i + j * width, 0, "missing", rotation=90, ha="center", va="bottom", fontsize=7,
                             color="gray")
-            ax.bar(xs, ys, width=width, label=label)
+            bars = ax.bar(xs, ys, width=width, label=label)
+            ax.bar_label(bars, fmt="%.3f", fontsize=7, padding=1)  # a true 0 reads as 0.000, not as no bar
         for i, r in enumerate(runs):
             if r.metrics is None:
-                ax.text(i + width * (len(columns) - 1) / 2, 0, r.state, rotation=90, ha="center", va="bottom",
+                ax.text(i + width * (len(columns) - 1) / 2, 0.02, r.state, rotation=90, ha="center", va="bottom",
                         fontsize=9, color="firebrick")
         ax.set_xticks([i + width * (len(columns) - 1) / 2 for i in range(len(runs))])
         ax.set_xticklabels([r.name for r in runs], rotation=20, ha="right", fontsize=8)
+        ax.set_xlim(-0.6, len(runs) - 0.4 + width * (len(columns) - 1))
+    values = [r.metrics.get(k) for r in runs if r.metrics for _, k in columns if r.metrics.get(k) is not None]
+    ax.set_ylim(0, max([1.0, *values]) * 1.08)  # scores: mAP, IoU, match rate in [0, 1]
     ax.set_ylabel("score")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
@@ -254,7 +258,13 @@ def plot(runs: list[Run], columns, table: str, path: Path) -> None:
     plt.close(fig)
 
 
-def main(argv: list[str] | None = None) -> str:
+def main(argv: list[str] | None = None) -> None:
+    """The ``vusnet-compare`` entry point (exit status 0; the table goes to stdout)."""
+    compare(argv)
+
+
+def compare(argv: list[str] | None = None) -> str:
+    """Run the comparison for a command line; return the markdown table."""
     ap = argparse.ArgumentParser(prog="vusnet-compare", description=__doc__.split("\n\n")[0])
     ap.add_argument("runs", nargs="+", help="run folders or sweep folders")
     ap.add_argument("--table", default="auto", choices=["auto", *sorted(TABLES)])
