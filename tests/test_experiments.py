@@ -308,3 +308,19 @@ def test_ddp_two_processes_on_cpu(outputs):
     # 4 images / 2 ranks / batch 2 = 1 batch an epoch per rank: 2 steps = 2 epochs.
     assert [s for s, _ in _scalars(run_dir, "train/loss_step")] == [0, 1]
     assert torch.load(run_dir / "checkpoints" / "last.ckpt", weights_only=True, mmap=True)["epoch"] == 1
+
+
+@pytest.mark.slow
+def test_ddp_jobs_of_a_sweep_share_their_job_folder(outputs):
+    """Two DDP jobs in one sweep process: each job's ranks use that job's own overrides and folder (not the
+    whole sweep again), and the second job starts its own process group."""
+    proc = _train(outputs, ["-m", "experiment=tiny", "trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2",
+                            "trainer.max_steps=1", "seed=0,1", f"hydra.sweep.dir={outputs / 'ddp_sweep'}"])
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+    sweep_dir = outputs / "ddp_sweep"
+    assert sorted(p.name for p in sweep_dir.iterdir() if p.is_dir()) == ["0", "1"]
+    for job, seed in (("0", 0), ("1", 1)):
+        assert json.loads((sweep_dir / job / "status.json").read_text())["status"] == "completed"
+        rank1 = (sweep_dir / job / "train_ddp_process_1.log").read_text()
+        assert f"[rank: 1] Seed set to {seed}" in rank1
+    assert not (outputs / "runs").exists()

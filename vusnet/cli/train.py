@@ -213,10 +213,29 @@ def _record_resumed_overrides() -> None:
     OmegaConf.save(OmegaConf.create(json.loads(original) + new), path)
 
 
+#: Variables Lightning's DDP launcher sets in this process's environment.
+_DDP_ENV = ("MASTER_ADDR", "MASTER_PORT", "NODE_RANK", "LOCAL_RANK", "WORLD_SIZE", "RANK", "PL_GLOBAL_SEED")
+
+
+def _end_distributed(env_before: dict) -> None:
+    """After a DDP job of a sweep run in this process: close its process group and restore the variables
+    its launcher set, so the next job starts its own ranks."""
+    import torch.distributed as dist
+
+    if dist.is_available() and dist.is_initialized():
+        dist.destroy_process_group()
+    for key in _DDP_ENV:
+        if key in env_before:
+            os.environ[key] = env_before[key]
+        else:
+            os.environ.pop(key, None)
+
+
 @hydra.main(config_path=str(CONF_DIR), config_name="train", version_base="1.3")
 def _hydra_main(cfg: DictConfig) -> float | None:
     output_dir = Path(cfg.paths.output_dir)
     _record_resumed_overrides()
+    env_before = dict(os.environ)
     try:
         metrics = train(cfg)
     except KeyboardInterrupt:
@@ -231,6 +250,9 @@ def _hydra_main(cfg: DictConfig) -> float | None:
             raise
         log.exception("job %s failed (recorded in %s); the sweep goes on", output_dir, output_dir / STATUS_FILE)
         return optimized_value(cfg, None)
+    finally:
+        if _in_multirun():
+            _end_distributed(env_before)
     return optimized_value(cfg, metrics)
 
 
