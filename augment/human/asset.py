@@ -9,6 +9,7 @@ Build it once (the install step or the first test session does)::
     python -m augment.human.asset build                  # -> outputs/cache/human/anny_body.npz
     python -m augment.human.asset build out=/some/file.npz samples=64 components=10
     python -m augment.human.asset build force=true       # rebuild even when current
+    python -m augment.human.asset build source=smplx model_path=/path/SMPLX_NEUTRAL.npz  # see smplx_adapter
 
 ``build`` returns at once when the file exists and is current (same asset version, anny version and
 build options, recorded in the file); otherwise it exports again (~90 s the first time, ~10 s with anny's
@@ -49,6 +50,8 @@ REGIONS: tuple[str, ...] = ("skin", "hair", "upper", "lower", "shoes", "eyes")
 REGION_INDEX = {name: i for i, name in enumerate(REGIONS)}
 ASSET_VERSION = 1
 ASSET_NAME = "anny_body.npz"
+#: Body sources and the default asset file of each (``VUSNET_HUMAN_BODY`` selects one).
+BODY_ASSETS = {"anny": ASSET_NAME, "smplx": "smplx_body.npz"}
 UV_ATLAS_SIZE = 512
 LICENSE_DIR = Path(__file__).resolve().parent / "licenses"
 
@@ -68,10 +71,19 @@ def _outputs_dir() -> Path:
     return Path(os.environ.get("VUSNET_OUTPUTS", root / "outputs"))
 
 
-def default_asset_path() -> Path:
-    """``$VUSNET_HUMAN_ASSET`` or ``<outputs>/cache/human/anny_body.npz``."""
+def default_asset_path(source: str | None = None) -> Path:
+    """``$VUSNET_HUMAN_ASSET``, else ``<outputs>/cache/human/<file of source>`` (:data:`BODY_ASSETS`).
+
+    ``source`` defaults to ``$VUSNET_HUMAN_BODY`` or ``anny``; ``smplx`` is the asset converted by
+    ``augment.human.smplx_adapter``.
+    """
     env = os.environ.get("VUSNET_HUMAN_ASSET")
-    return Path(env) if env else _outputs_dir() / "cache" / "human" / ASSET_NAME
+    if env:
+        return Path(env)
+    source = source or os.environ.get("VUSNET_HUMAN_BODY") or "anny"
+    if source not in BODY_ASSETS:
+        raise ValueError(f"body source {source!r} (VUSNET_HUMAN_BODY) unknown; expected one of {list(BODY_ASSETS)}")
+    return _outputs_dir() / "cache" / "human" / BODY_ASSETS[source]
 
 
 def _import_anny():
@@ -103,7 +115,7 @@ def _regions(rest: np.ndarray, labels: list[str], skin_idx: np.ndarray, skin_w: 
             region[v] = REGION_INDEX["skin"]
         elif name.startswith("eye"):
             region[v] = REGION_INDEX["eyes"]
-        elif name.startswith(("head", "neck")):
+        elif name.startswith(("head", "neck", "jaw")):
             region[v] = REGION_INDEX["skin"]
     # Waist: torso vertices below the hip joints' height + 8 cm wear the lower garment.
     hip_y = heads[labels.index("upperleg01.L"), 1]
@@ -258,6 +270,9 @@ def ensure_asset(path: str | Path | None = None) -> Path:
     """The asset path, building it first (needs anny) when it does not exist yet."""
     p = Path(path) if path else default_asset_path()
     if not p.exists():
+        if p.name == BODY_ASSETS["smplx"] or (not path and os.environ.get("VUSNET_HUMAN_BODY") == "smplx"):
+            raise FileNotFoundError(f"{p}: SMPL-X body asset missing; convert the SMPL-X model first with "
+                                    "'python -m augment.human.asset build source=smplx model_path=SMPLX_NEUTRAL.npz'")
         build_asset(p)
     return p
 
@@ -266,18 +281,28 @@ def main(argv: list[str] | None = None) -> None:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] != "build":
         raise SystemExit("usage: python -m augment.human.asset build [out=FILE] [samples=48] [components=8] "
-                         "[top_k=6] [seed=0] [force=false]")
+                         "[top_k=6] [seed=0] [force=false]\n"
+                         "       python -m augment.human.asset build source=smplx model_path=SMPLX_NEUTRAL.npz "
+                         "[out=FILE] [components=10] [top_k=4] [force=false]")
     opts: dict[str, str] = {}
     for a in argv[1:]:
         if "=" not in a:
             raise SystemExit(f"expected key=value, got {a!r}")
         k, v = a.split("=", 1)
-        if k not in ("out", "samples", "components", "top_k", "seed", "force"):
-            raise SystemExit(f"unknown option {k!r}; options: out, samples, components, top_k, seed, force")
         opts[k] = v
+    source = opts.pop("source", "anny")
+    if source == "smplx":
+        from augment.human.smplx_adapter import build_from_options
+        build_from_options(opts)
+        return
+    if source != "anny":
+        raise SystemExit(f"unknown source {source!r}; expected anny or smplx")
+    for k in opts:
+        if k not in ("out", "samples", "components", "top_k", "seed", "force"):
+            raise SystemExit(f"unknown option {k!r}; options: source, out, samples, components, top_k, seed, force")
     kw = dict(samples=int(opts.get("samples", 48)), components=int(opts.get("components", 8)),
               top_k=int(opts.get("top_k", 6)), seed=int(opts.get("seed", 0)))
-    out = Path(opts["out"]) if opts.get("out") else default_asset_path()
+    out = Path(opts["out"]) if opts.get("out") else default_asset_path("anny")
     force = opts.get("force", "false").lower() in ("1", "true", "yes")
     if not force and asset_is_current(out, **kw):
         print(f"{out} is current ({_build_key(**kw)}); nothing to do (force=true rebuilds)")

@@ -186,9 +186,11 @@ def frame_rotations(body: BodyModel, frame: Keyframe, primary: str, heads: np.nd
     D = body.identity_pose()
     sec = "R" if primary == "L" else "L"
     sgn = {"L": 1.0, "R": -1.0}  # the body's left is +x
-    # Torso: forward bend is a rotation about +x (takes up towards forward); twist about +y.
-    for name in SPINE:
-        D[body.bone(name)] = _ry(sgn[primary] * frame.torso_yaw / len(SPINE)) @ _rx(frame.torso_pitch / len(SPINE))
+    # Torso: forward bend is a rotation about +x (takes up towards forward); twist about +y. Both are
+    # spread over the spine bones the body has (an SMPL-X body has three of the five).
+    spine = [name for name in SPINE if name in body.bone_index]
+    for name in spine:
+        D[body.bone(name)] = _ry(sgn[primary] * frame.torso_yaw / len(spine)) @ _rx(frame.torso_pitch / len(spine))
     D[body.bone("neck01")] = _rx(frame.head_pitch * 0.5)
     D[body.bone("head")] = _rx(frame.head_pitch * 0.5)
     for side, role in ((primary, "primary"), (sec, "secondary")):
@@ -201,10 +203,17 @@ def frame_rotations(body: BodyModel, frame: Keyframe, primary: str, heads: np.nd
         D[js] = rotation_between(rest_u, d)
         jw = body.bone(f"wrist.{side}")
         rest_f = heads[jw] - heads[je]
-        axis = np.cross(rest_f, -rest_u)  # elbow hinge axis: turning about it bends the forearm forwards
-        axis /= np.linalg.norm(axis)
         rest_flex = np.arccos(np.clip(rest_u @ rest_f / np.linalg.norm(rest_u) / np.linalg.norm(rest_f), -1, 1))
-        D[je] = rotvec_to_matrix(axis * (np.deg2rad(getattr(frame, f"{role}_elbow")) - rest_flex))
+        elbow = np.deg2rad(getattr(frame, f"{role}_elbow"))
+        if rest_flex < np.deg2rad(10.0):
+            # A (nearly) straight rest arm (SMPL-X's T-pose; anny rests bent by ~40 degrees) does not define
+            # the hinge: straighten the forearm, then bend it towards the body's front.
+            axis = np.cross(rest_u, [0.0, 0.0, 1.0])
+            D[je] = rotvec_to_matrix(axis / np.linalg.norm(axis) * elbow) @ rotation_between(rest_f, rest_u)
+        else:
+            axis = np.cross(rest_f, -rest_u)  # elbow hinge axis: turning about it bends the forearm forwards
+            axis /= np.linalg.norm(axis)
+            D[je] = rotvec_to_matrix(axis * (elbow - rest_flex))
     for side, role in ((primary, "lead"), (sec, "trail")):
         # Hip flexion swings the thigh forwards: rotation about -x; the knee bends the shin back: about +x.
         D[body.bone(f"upperleg01.{side}")] = _rx(-getattr(frame, f"{role}_hip"))
@@ -288,10 +297,13 @@ def smpl_to_rotations(body: BodyModel, smpl_pose: np.ndarray, heads: np.ndarray 
         out = np.array([sgn, 0.0, 0.0])
         cu = rotation_between(heads[body.bone(f"lowerarm01.{side}")] - heads[body.bone(f"upperarm01.{side}")], out)
         cf = rotation_between(heads[body.bone(f"wrist.{side}")] - heads[body.bone(f"lowerarm01.{side}")], out)
+        # The twist bones (upperarm02, lowerarm02) are absent from an SMPL-X body: skipped.
         for name in ("upperarm01", "upperarm02"):
-            C[body.bone(f"{name}.{side}")] = cu
+            if f"{name}.{side}" in body.bone_index:
+                C[body.bone(f"{name}.{side}")] = cu
         for name in ("lowerarm01", "lowerarm02", "wrist"):
-            C[body.bone(f"{name}.{side}")] = cf
+            if f"{name}.{side}" in body.bone_index:
+                C[body.bone(f"{name}.{side}")] = cf
         # Fingers follow the hand.
         for j, lbl in enumerate(body.bone_labels):
             if lbl.endswith(f".{side}") and lbl.startswith(("finger", "metacarpal")):
