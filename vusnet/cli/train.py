@@ -210,7 +210,12 @@ def _record_resumed_overrides() -> None:
         return
     new = [o for o in hc.overrides.task if not o.startswith("++ckpt_path=")]
     path = Path(hc.runtime.output_dir) / hc.output_subdir / "overrides.yaml"
-    OmegaConf.save(OmegaConf.create(json.loads(original) + new), path)
+    merged: dict[str, str] = {}
+    for o in json.loads(original) + new:  # a key given again (a later resume) keeps its last value
+        key = o.split("=", 1)[0].lstrip("+~")
+        merged.pop(key, None)
+        merged[key] = o
+    OmegaConf.save(OmegaConf.create(list(merged.values())), path)
 
 
 #: Variables Lightning's DDP launcher sets in this process's environment.
