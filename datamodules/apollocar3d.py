@@ -33,6 +33,7 @@ import cv2
 import numpy as np
 
 from augment.camera import APOLLO_CAMERA_5, APOLLO_CAMERA_6, APOLLO_IMAGE_SIZE, intrinsics
+from augment.safe_pickle import NumpyOnlyUnpickler
 from datamodules.apollo_models import APOLLO_CAR_MODELS
 
 log = logging.getLogger(__name__)
@@ -53,27 +54,6 @@ class CarModel:
     vertices: np.ndarray
     faces: np.ndarray
     car_type: str  # "2x" | "3x" | "SUV" | "" when unknown
-
-
-class _NumpyOnlyUnpickler(pickle.Unpickler):
-    """Old ApolloCar3D .pkl files are Python-2 pickles of dicts of numpy arrays: allow nothing else."""
-
-    _ALLOWED = {
-        ("numpy.core.multiarray", "_reconstruct"),
-        ("numpy._core.multiarray", "_reconstruct"),
-        ("numpy", "ndarray"),
-        ("numpy", "dtype"),
-        ("numpy.core.multiarray", "scalar"),
-        ("numpy._core.multiarray", "scalar"),
-    }
-
-    def find_class(self, module: str, name: str):
-        if (module, name) not in self._ALLOWED:
-            raise pickle.UnpicklingError(f"refusing to load {module}.{name}: only numpy arrays are allowed")
-        if module == "numpy.core.multiarray":
-            module = "numpy._core.multiarray" if hasattr(np, "_core") else module
-        mod = __import__(module, fromlist=[name])
-        return getattr(mod, name)
 
 
 def _name_to_type() -> dict[str, str]:
@@ -130,7 +110,7 @@ def load_car_model(path: str | Path) -> CarModel:
         except FileNotFoundError:
             raise ApolloDataError(f"{path}: no such car model file") from None
         try:
-            data = _NumpyOnlyUnpickler(io.BytesIO(raw), encoding="latin1").load()
+            data = NumpyOnlyUnpickler(io.BytesIO(raw), encoding="latin1").load()
         except pickle.UnpicklingError as e:
             raise ApolloDataError(f"{path}: refused to unpickle: {e}") from None
         except Exception as e:  # truncated or garbage pickles raise many kinds of errors

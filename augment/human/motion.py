@@ -23,13 +23,13 @@ repair_engine      bonnet   bent over the engine bay, hands reaching into it
 
 from __future__ import annotations
 
-import pickle
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
 
 from augment.human.body import BodyModel, rotation_between, rotvec_to_matrix
+from augment.safe_pickle import NumpyOnlyUnpickler
 
 #: The interaction labels of DESIGN.md and the movable parts each applies to.
 MOTION_PARTS: dict[str, tuple[str, ...]] = {
@@ -234,19 +234,6 @@ SMPL_TO_BODY: dict[int, str] = {
 }
 
 
-class _NumpyOnlyUnpickler(pickle.Unpickler):
-    """Loads pickles made of builtins and numpy arrays only (VIBE's joblib output), nothing executable."""
-
-    _ALLOWED = {("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
-                ("numpy", "ndarray"), ("numpy", "dtype"), ("numpy.core.multiarray", "scalar"),
-                ("numpy._core.multiarray", "scalar"), ("collections", "OrderedDict")}
-
-    def find_class(self, module: str, name: str):
-        if (module, name) in self._ALLOWED:
-            return super().find_class(module, name)
-        raise pickle.UnpicklingError(f"refusing to load {module}.{name}: only numpy arrays are allowed")
-
-
 def load_smpl_sequence(path: str | Path, track: int | None = None) -> np.ndarray:
     """Per-frame SMPL pose (T, 72) axis-angle from a VIBE-style ``.pkl`` or ``.npz``.
 
@@ -261,7 +248,7 @@ def load_smpl_sequence(path: str | Path, track: int | None = None) -> np.ndarray
             pose = z["pose"]
     else:
         with open(path, "rb") as f:
-            data = _NumpyOnlyUnpickler(f).load()
+            data = NumpyOnlyUnpickler(f).load()
         if isinstance(data, dict) and "pose" in data:
             pose = data["pose"]
         elif isinstance(data, dict) and data and all(isinstance(v, dict) for v in data.values()):

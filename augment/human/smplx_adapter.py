@@ -108,10 +108,10 @@ class SMPLXModelError(ValueError):
 
 # ------------------------------------------------------------------------------------------ reading
 def _read_pkl(path: Path) -> dict:
-    from augment.human.motion import _NumpyOnlyUnpickler  # the numpy-only unpickler of the SMPL importer
+    from augment.safe_pickle import NumpyOnlyUnpickler
     try:
         with open(path, "rb") as f:
-            data = _NumpyOnlyUnpickler(f, encoding="latin1").load()
+            data = NumpyOnlyUnpickler(f, encoding="latin1").load()
     except pickle.UnpicklingError as e:
         raise SMPLXModelError(f"{path}: refused to unpickle ({e}); convert the model to .npz with numpy "
                               "arrays (the SMPL-X site ships SMPLX_*.npz)") from None
