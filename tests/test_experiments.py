@@ -27,6 +27,8 @@ REPO = Path(__file__).resolve().parents[1]
 TRAIN = [sys.executable, "-m", "vusnet.cli.train"]
 # Lightning re-runs the command for DDP rank 1: `python -m vusnet.cli.train` keeps it importable as such.
 TB_FAST = ["+logger.tensorboard.max_queue=1", "+logger.tensorboard.flush_secs=1"]
+# The DDP tests keep only last.ckpt (each checkpoint of the tiny network is ~300 MB).
+LAST_CKPT_ONLY = ["~callbacks.epoch_checkpoint", "~callbacks.best_checkpoint"]
 
 PAPER_EXPERIMENTS = {
     "comparison": ["cmp_maskrcnn_existing", "cmp_maskrcnn_editing", "cmp_maskrcnn_ours", "cmp_maskrcnn_rendering",
@@ -295,7 +297,7 @@ def test_resume_after_sigkill_continues_the_steps_exactly(outputs, sweep):
 def test_ddp_two_processes_on_cpu(outputs):
     run_dir = outputs / "ddp"
     proc = _train(outputs, ["experiment=tiny", "trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2",
-                            "trainer.max_steps=2", "hydra.run.dir=${paths.output_root}/ddp"])
+                            "trainer.max_steps=2", "hydra.run.dir=${paths.output_root}/ddp", *LAST_CKPT_ONLY])
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
     log = proc.stdout + proc.stderr
     assert "GLOBAL_RANK: 1, MEMBER: 2/2" in log
@@ -315,7 +317,8 @@ def test_ddp_jobs_of_a_sweep_share_their_job_folder(outputs):
     """Two DDP jobs in one sweep process: each job's ranks use that job's own overrides and folder (not the
     whole sweep again), and the second job starts its own process group."""
     proc = _train(outputs, ["-m", "experiment=tiny", "trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2",
-                            "trainer.max_steps=1", "seed=0,1", f"hydra.sweep.dir={outputs / 'ddp_sweep'}"])
+                            "trainer.max_steps=1", "seed=0,1", f"hydra.sweep.dir={outputs / 'ddp_sweep'}",
+                            *LAST_CKPT_ONLY])
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
     sweep_dir = outputs / "ddp_sweep"
     assert sorted(p.name for p in sweep_dir.iterdir() if p.is_dir()) == ["0", "1"]
