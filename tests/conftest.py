@@ -71,3 +71,16 @@ def write_json(path: Path, obj) -> Path:
 @pytest.fixture
 def rng():
     return np.random.default_rng(0)
+
+
+@pytest.fixture(scope="session")
+def real_parts_dir(real_models, tmp_path_factory) -> Path:
+    """Automatic ``vusnet-parts/1`` annotations of the real models, as ``<dir>/<model>.json``."""
+    from augment.annotate import annotate_mesh
+    from augment.parts import save_parts
+
+    out = tmp_path_factory.mktemp("auto_parts")
+    for m in real_models.values():
+        ann, _ = annotate_mesh(m.vertices, m.faces, m.name, m.car_type)
+        save_parts(ann, out / f"{m.name}.json")
+    return out

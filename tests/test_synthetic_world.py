@@ -170,11 +170,11 @@ def test_ensure_world_caches_by_settings(tmp_path):
         ensure_world({"num_imgs": 3}, cache_root=tmp_path)
 
 
-def test_external_real_models_and_poses(apollo_shared, tmp_path):
-    fixtures = Path(__file__).parent / "fixtures" / "parts"
+def test_external_real_models_and_poses(apollo_shared, real_parts_dir, tmp_path):
+    # The real models with their automatic part annotations (vusnet-parts annotate).
     w = build_world(tmp_path / "ext", progress=False, num_images=2, num_test_images=2, seed=0,
                     resolution=(320, 256), workers=1, uncommon_fraction=1.0,
-                    models_dir=str(apollo_shared / "car_models_json"), parts_dir=str(fixtures),
+                    models_dir=str(apollo_shared / "car_models_json"), parts_dir=str(real_parts_dir),
                     poses_dir=str(apollo_shared / "car_poses"))
     tree = ApolloCar3DTree(w, "all", strict=True)
     assert {tree.model_name(c.car_id) for s in tree.samples for c in s.cars} <= \
@@ -188,6 +188,7 @@ def test_external_real_models_and_poses(apollo_shared, tmp_path):
         assert (w / "car_models_json" / p.name).read_bytes() == p.read_bytes()
     doc = json.loads((w / "vus_test.json").read_text())
     assert any(a["category_id"] == 2 for a in doc["annotations"])
+    assert sorted(p.name for p in (w / "parts").glob("*.json")) == sorted(p.name for p in real_parts_dir.glob("*.json"))
 
 
 def test_cli_builds_world_and_preview(tmp_path, capsys):
