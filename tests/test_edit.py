@@ -260,3 +260,19 @@ def test_augment_configs_map_onto_edit_config():
         EditConfig(warp="splat")
     with pytest.raises(ValueError, match="unknown keys"):
         EditConfig.from_dict({"p_edt": 1.0})
+
+
+def test_pixel_thresholds_scale_with_the_image_width():
+    from augment.edit.sampler import CarStats, plan_edits
+
+    scene = make_scene([pose_front_left(heading=2.0, z=8.0)])
+    width = scene.size[1]
+    stats = [CarStats(visible_pixels=1000, own_pixels=1000, truncation=0.0, behind_camera=False,
+                      part_pixels={"door_fl": 50})]
+    # 1500 pixels at this width: the 1000-pixel car is too small; given at twice this width the threshold
+    # is a quarter (375 pixels) here and the car is edited.
+    _, reasons = plan_edits(scene, stats, EditConfig(p_edit=1.0, min_area=1500), np.random.default_rng(0))
+    assert reasons["too_small"] == 1 and reasons["edited"] == 0
+    edits, reasons = plan_edits(scene, stats, EditConfig(p_edit=1.0, min_area=1500, pixels_at_width=2 * width),
+                                np.random.default_rng(0))
+    assert reasons["edited"] == 1 and edits[0].motions

@@ -107,3 +107,16 @@ def test_lr_schedule_warmup_then_step_decay():
     assert lrs[12] == pytest.approx(0.00002)  # epoch 4: x0.01
     assert opt.param_groups[0]["weight_decay"] == 1e-4 and opt.param_groups[0]["momentum"] == 0.9
     assert all(p.requires_grad for g in opt.param_groups for p in g["params"])
+
+
+def test_hyperparameters_from_hydra_load_with_weights_only(tmp_path):
+    """Hydra hands ListConfig/DictConfig values; checkpoints must still load with weights_only=True."""
+    cfg = compose_model("vus_cpu", ["model.model.backbone=mobilenet_v3", "model.model.min_size=64",
+                                    "model.model.max_size=64", "model.lr_milestones=[1,2]"])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        module = instantiate(cfg)
+    path = tmp_path / "hparams.ckpt"
+    torch.save({"hyper_parameters": dict(module.hparams)}, path)
+    loaded = torch.load(path, weights_only=True)["hyper_parameters"]
+    assert loaded["lr_milestones"] == [1, 2] and loaded["model"]["backbone"] == "mobilenet_v3"

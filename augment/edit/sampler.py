@@ -7,7 +7,7 @@
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -39,6 +39,8 @@ class EditConfig:
         max_truncation: skip cars with a larger fraction of their projected box outside the image.
         min_part_pixels: a movable part needs this many visible source pixels to be chosen.
         min_lamp_pixels: a light event needs one of its lamps visible with this many pixels.
+        pixels_at_width: the image width the three pixel thresholds above are given at; a scene of
+            another width scales them by the area ratio (None: thresholds in the scene's own pixels).
         warp: ``inverse`` | ``forward_knn`` (paper); interior: ``gray`` | ``dark`` | ``patch``;
         envmap: ``image`` | ``none``; bilateral: apply the filter after forward_knn; gray: interior level.
         p_human: probability that an edited car with an opened door, trunk or bonnet gets a person
@@ -60,6 +62,7 @@ class EditConfig:
     max_truncation: float = 0.25
     min_part_pixels: int = 30
     min_lamp_pixels: int = 4
+    pixels_at_width: int | None = None
     warp: str = "inverse"
     interior: str = "gray"
     envmap: str = "image"
@@ -163,6 +166,10 @@ def plan_edits(scene, stats: list[CarStats], config: EditConfig, rng: np.random.
         edits (in scene order) and a Counter of skip reasons (``SKIP_REASONS``) plus ``edited``.
     """
     reasons: Counter = Counter()
+    if config.pixels_at_width:
+        a = (scene.size[1] / float(config.pixels_at_width)) ** 2
+        config = replace(config, pixels_at_width=None, min_area=config.min_area * a,
+                         min_part_pixels=config.min_part_pixels * a, min_lamp_pixels=config.min_lamp_pixels * a)
     eligible = []
     for i, (car, st) in enumerate(zip(scene.cars, stats)):
         if car.parts is None or not car.parts.parts:

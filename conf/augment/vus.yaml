@@ -9,12 +9,13 @@ edit:
   p_movable: 0.85
   p_lights: 0.3
   light_events: [turn_left, turn_right, stop, hazard]
-  min_area: 1500         # visible pixels, at the source image's resolution
+  min_area: 1500         # visible pixels of a car (at pixels_at_width)
   min_visible_rate: 0.5  # ApolloCar3D visible_rate
   min_visible_fraction: 0.6
   max_truncation: 0.25   # fraction of the projected box outside the image
   min_part_pixels: 30
   min_lamp_pixels: 4
+  pixels_at_width: null  # image width the pixel thresholds are given at (null: the source image's own)
   warp: inverse          # inverse | forward_knn (the paper's eqs. 1-4)
   interior: gray         # gray (paper) | dark | patch
   envmap: image          # image | none (the paper's "w/o env. map" ablation)

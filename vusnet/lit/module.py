@@ -118,6 +118,10 @@ class VUSLitModule(L.LightningModule):
         model_cfg = _plain(model) if isinstance(model, Mapping) else None
         eval_cfg = _plain(evaluator) if isinstance(evaluator, Mapping) else None
         self.save_hyperparameters(ignore=["model", "evaluator"])
+        # Plain Python values only (Hydra passes ListConfig/DictConfig): checkpoints must load with
+        # torch.load(weights_only=True), as Lightning's test/resume does.
+        for key in list(self.hparams):
+            self.hparams[key] = _plain(self.hparams[key])
         self.hparams["model"] = model_cfg  # None when an instance was passed (then pass it again to load)
         self.hparams["evaluator"] = eval_cfg
         self.model = _build(model, VUSMaskRCNN)
