@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml | $(BIN)/python
 install: $(STAMP)
 
 train: install
-	$(BIN)/vusnet-render-poses $(ARGS)
+	$(BIN)/vusnet-train $(ARGS)
 
 test: install
 	$(BIN)/python -m pytest $(PYTEST_ARGS)

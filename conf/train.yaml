@@ -6,7 +6,7 @@ defaults:
   - hydra: default
   - data: synthetic
   - augment: vus
-  - model: vus_light
+  - model: vus_cpu
   - trainer: cpu
   - callbacks: default
   - logger: tensorboard

@@ -9,8 +9,13 @@ model:
   backbones: single_trainable
   trainable_layers: 5
   norm: bn
+  min_size: 339                 # the CPU default's 424 x 339 images, not resized again
+  max_size: 424
+  box_batch_size_per_image: 128
+  # COCO mAP ranks every detection: keep low-scoring ones (up to box_detections_per_img per image).
+  box_score_thresh: 0.001
 lr: 0.01
 warmup_iters: 100
+grad_clip_norm: 10.0            # a backbone trained from scratch needs it at this learning rate
+lr_milestones: [2]              # with trainer=cpu's 3 epochs: x0.1 for the last one
 train_image_every_n_steps: 100
-grad_clip_norm: 10.0
-lr_milestones: [4]              # with trainer=cpu's 5 epochs: x0.1 for the last one
