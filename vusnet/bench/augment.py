@@ -7,19 +7,36 @@ ApolloCar3D images are not shipped). One core: numba and OpenCV limited to one t
 Reported: median ms per edited vehicle of each stage (``augment.edit.STAGES``) and their total, at
 ApolloCar3D half resolution (1692 x 1355) and at the training resolution (``train_width``).
 
-Fidelity (``fidelity=true``): paired renders of the same car closed and opened (the ground truth); the
-closed render is edited with the same opening and compared with the opened render over the part's region
-(the pixels of the opened part in the ground truth): PSNR and SSIM, ``forward_knn`` vs ``inverse`` and
-environment map on/off.
+Fidelity (``fidelity=true``): the edit against a ground truth of the same opening, over the part's region,
+PSNR and SSIM (medians), ``forward_knn`` vs ``inverse`` and environment map on/off, plus the unedited
+closed image as the do-nothing reference. Two sources (``fidelity_source``):
+
+* ``synthetic`` (default): the synthetic world's paired mode (``datamodules.synthetic``, built once under
+  ``outputs/cache/synth``; ``pairs`` pairs at ``fidelity_resolution``). Per pair the edit scene is rebuilt
+  from the world's tree (closed image, K, every car with its model, parts and pose from ``opening.json``),
+  the target car's part is opened by the same angle, and the result is compared with the opened render
+  over the opened part's visible pixels (``part_mask.png``). ``world_models=real`` builds the world from
+  ``models_dir``/``parts_dir``/``poses_dir`` (the real models) instead of its procedural ones.
+  JSON: ``fidelity.<warp>.<envmap|no_envmap>.<psnr|ssim>`` (and ``.beats_unedited``: the fraction of pairs
+  where the edit's PSNR beats the unedited image's), ``fidelity.unedited.<psnr|ssim>``, ``fidelity.count``
+  (pairs measured), ``fidelity.pairs``, ``fidelity.skipped_small_region``.
+* ``real``: real models posed by real pose files, rendered by :func:`render_shaded` closed and opened
+  (stand-in renders); region: the opened part where it is the nearest surface. JSON: ``fidelity_real.*``.
+* ``both``: the two, two tables.
 
 Usage::
 
-    vusnet-bench augment [repeat=3] [train_width=1333] [fidelity=false] [models_dir=...] [parts_dir=...]
+    vusnet-bench augment [repeat=3] [train_width=1333] [speed=true] [fidelity=false]
+                         [fidelity_source=synthetic|real|both] [pairs=24] [fidelity_resolution=846x677]
+                         [world_models=synthetic|real] [world=DIR] [models_dir=...] [parts_dir=DIR|auto]
                          [poses_dir=...] [out=FILE]
+
+``world=DIR``: an existing world built with ``paired=true`` (skips the build).
 """
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -27,7 +44,7 @@ import cv2
 import numpy as np
 
 from vusnet.bench.common import median, parse_kv, print_table, write_json
-from vusnet.paths import PROJECT_ROOT, SHARED_DIR
+from vusnet.paths import OUTPUTS_DIR, PROJECT_ROOT, SHARED_DIR
 
 FIXTURE_PARTS = PROJECT_ROOT / "tests" / "fixtures" / "parts"
 
@@ -113,18 +130,30 @@ def render_shaded(scene, motions: dict | None = None, light=(0.35, -0.8, -0.45))
 # ------------------------------------------------------------------------------------- real material
 
 
-def load_real(models_dir: Path, parts_dir: Path, poses_dir: Path):
-    """Models with part annotations ({name: (CarModel, PartAnnotation)}) and pose files ([[CarPose]])."""
+def load_real(models_dir: Path, parts_dir: Path | str | None, poses_dir: Path):
+    """Models with part annotations ({name: (CarModel, PartAnnotation)}) and pose files ([[CarPose]]).
+
+    ``parts_dir``: ``vusnet-parts/1`` files ``<model>.json``; ``None`` or ``"auto"``: every model of
+    ``models_dir`` annotated automatically (``augment.annotate``, about 0.2 s per model).
+    """
     from augment.parts import load_parts
     from datamodules.apollocar3d import load_car_model, load_car_poses
 
     models = {}
-    for p in sorted(Path(parts_dir).glob("*.json")):
-        mp = Path(models_dir) / f"{p.stem}.json"
-        if not mp.exists():
-            continue
-        m = load_car_model(mp)
-        models[m.name] = (m, load_parts(p, num_faces=m.faces.shape[0]))
+    if parts_dir is None or str(parts_dir) == "auto":
+        from augment.annotate import annotate_mesh
+
+        for mp in sorted(Path(models_dir).glob("*.json")):
+            m = load_car_model(mp)
+            models[m.name] = (m, annotate_mesh(m.vertices, m.faces, m.name, m.car_type)[0])
+        parts_dir = f"automatic annotations of {models_dir}"
+    else:
+        for p in sorted(Path(parts_dir).glob("*.json")):
+            mp = Path(models_dir) / f"{p.stem}.json"
+            if not mp.exists():
+                continue
+            m = load_car_model(mp)
+            models[m.name] = (m, load_parts(p, num_faces=m.faces.shape[0]))
     poses = [load_car_poses(p) for p in sorted(Path(poses_dir).glob("*.json"))]
     if not models:
         raise SystemExit(f"no part-annotated models: {parts_dir} has no <model>.json matching {models_dir}")
@@ -202,20 +231,62 @@ def _psnr_ssim(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> tuple[float, f
     return float(psnr), float(ssim[mask].mean())
 
 
-def _fidelity(models, pose_files, size, max_pairs=24, seed=0):
-    from augment.edit import CarEdit, EditConfig, PartMotion, car_stats, edit_scene, render_scene
-    from augment.edit.scene import PART_INDEX, model_data
+WARP_NAMES = ("forward_knn", "inverse")
+ENVMAP_KEYS = ("envmap", "no_envmap")
+
+
+class _FidelityAccumulator:
+    """Per-pair PSNR/SSIM of every (warp, envmap) edit and of the unedited closed image; medians."""
+
+    def __init__(self):
+        self.values = {(w, e): ([], []) for w in WARP_NAMES for e in ENVMAP_KEYS}
+        self.unedited = ([], [])
+        self.wins = {k: 0 for k in self.values}  # pairs where the edit's PSNR beats the unedited image's
+        self.count = 0
+
+    def measure(self, scene, car_index: int, motion: tuple, truth: np.ndarray, region: np.ndarray) -> None:
+        """Edit ``scene`` with ``motion`` on car ``car_index`` in every variant; compare with ``truth``."""
+        from augment.edit import CarEdit, EditConfig, edit_scene
+
+        p0, s0 = _psnr_ssim(scene.image, truth, region)
+        self.unedited[0].append(p0)
+        self.unedited[1].append(s0)
+        for w in WARP_NAMES:
+            for e in ENVMAP_KEYS:
+                cfg = EditConfig(warp=w, envmap="image" if e == "envmap" else "none")
+                res = edit_scene(scene, np.random.default_rng(0), cfg, edits=[CarEdit(car_index, motion, ())])
+                if not res.edits:
+                    raise RuntimeError(f"{scene.image_id or 'scene'}: edit of car {car_index} {motion} not applied")
+                p, ss = _psnr_ssim(res.image, truth, region)
+                self.values[(w, e)][0].append(p)
+                self.values[(w, e)][1].append(ss)
+                self.wins[(w, e)] += int(p > p0)
+        self.count += 1
+
+    def result(self) -> dict:
+        out = {w: {e: {"psnr": median(self.values[(w, e)][0]), "ssim": median(self.values[(w, e)][1]),
+                       "beats_unedited": self.wins[(w, e)] / self.count if self.count else float("nan")}
+                   for e in ENVMAP_KEYS} for w in WARP_NAMES}
+        out["unedited"] = {"psnr": median(self.unedited[0]), "ssim": median(self.unedited[1])}
+        out["count"] = self.count
+        return out
+
+
+def _fidelity(models, pose_files, size, max_pairs=24, seed=0) -> dict:
+    """Stand-in renders of real models (:func:`render_shaded`) closed and opened; ``fidelity_real.*``."""
+    from augment.edit import PartMotion, car_stats, render_scene
+    from augment.edit.movable import render_opened
 
     rng = np.random.default_rng(seed)
-    results = {(w, e): ([], []) for w in ("forward_knn", "inverse") for e in ("envmap", "no_envmap")}
-    count = 0
+    acc = _FidelityAccumulator()
     for cars in pose_files:
-        if count >= max_pairs:
+        if acc.count >= max_pairs:
             break
         scene = build_scene(models, cars, size)
-        stats = car_stats(scene, render_scene(scene))
+        state = render_scene(scene)
+        stats = car_stats(scene, state)
         for i, (car, st) in enumerate(zip(scene.cars, stats)):
-            if count >= max_pairs or st.visible_pixels < 3000 or st.truncation > 0.05:
+            if acc.count >= max_pairs or st.visible_pixels < 3000 or st.truncation > 0.05:
                 continue
             cands = [p for p in car.parts.movable() if st.part_pixels.get(p, 0) >= 200]
             if not cands:
@@ -226,67 +297,216 @@ def _fidelity(models, pose_files, size, max_pairs=24, seed=0):
             motion = (PartMotion(part, angle),)
             gt = render_shaded(scene, {i: motion})
             # Region: the opened part in the ground truth, where it is the nearest surface.
-            from augment.edit.movable import render_opened
             op = render_opened(car, motion, scene.K, *scene.size)
-            gt_state = render_scene(scene)
-            region = np.zeros(scene.size, bool)
             if op is None:
                 continue
+            region = np.zeros(scene.size, bool)
             sl = op.crop.slices
-            other = (gt_state.mesh_id[sl] >= 0) & (gt_state.mesh_id[sl] != i) & (gt_state.depth[sl] < op.raster.depth)
+            other = (state.mesh_id[sl] >= 0) & (state.mesh_id[sl] != i) & (state.depth[sl] < op.raster.depth)
             region[sl] = op.moved & ~other
             if region.sum() < 100:
                 continue
-            for w in ("forward_knn", "inverse"):
-                for e in ("envmap", "no_envmap"):
-                    cfg = EditConfig(warp=w, envmap="image" if e == "envmap" else "none")
-                    res = edit_scene(scene, np.random.default_rng(0), cfg, edits=[CarEdit(i, motion)])
-                    p, s = _psnr_ssim(res.image, gt, region)
-                    results[(w, e)][0].append(p)
-                    results[(w, e)][1].append(s)
-            count += 1
-    return {w: {e: {"psnr": median(results[(w, e)][0]), "ssim": median(results[(w, e)][1])}
-                for e in ("envmap", "no_envmap")} for w in ("forward_knn", "inverse")}, count
+            acc.measure(scene, i, motion, gt, region)
+    return acc.result()
+
+
+# ------------------------------------------------------------------------- fidelity on paired renders
+
+
+def paired_world_settings(pairs: int, resolution: tuple[int, int], world_models: str = "synthetic",
+                          models_dir: str | None = None, parts_dir: str | None = None,
+                          poses_dir: str | None = None) -> dict:
+    """``ensure_world`` settings of the paired world the fidelity benchmark measures on (no train/test
+    images: only ``pairs`` paired renders)."""
+    s = {"num_images": 0, "num_test_images": 0, "paired": True, "num_pairs": int(pairs),
+         "resolution": tuple(int(x) for x in resolution), "seed": 0}
+    if world_models == "real":
+        s.update(models_dir=str(models_dir), parts_dir=str(_parts_folder(models_dir, parts_dir)),
+                 poses_dir=str(poses_dir))
+    elif world_models != "synthetic":
+        raise SystemExit(f"world_models must be synthetic or real, got {world_models!r}")
+    return s
+
+
+def _parts_folder(models_dir, parts_dir) -> Path:
+    """``parts_dir`` as a folder of ``<model>.json``; ``auto``: automatic annotations of ``models_dir``
+    written once under ``outputs/cache/parts_auto/<digest of the model files>``."""
+    if parts_dir is not None and str(parts_dir) != "auto":
+        return Path(parts_dir)
+    import hashlib
+
+    from augment.annotate import annotate_mesh
+    from augment.parts import save_parts
+    from datamodules.apollocar3d import load_car_model
+
+    files = sorted(Path(models_dir).glob("*.json"))
+    if not files:
+        raise SystemExit(f"{models_dir}: no car model *.json files to annotate")
+    h = hashlib.sha256()
+    for f in files:
+        h.update(f.name.encode())
+        h.update(f.read_bytes())
+    out = OUTPUTS_DIR / "cache" / "parts_auto" / h.hexdigest()[:16]
+    if not out.is_dir():
+        tmp = out.with_name(f"{out.name}.tmp-{os.getpid()}")
+        tmp.mkdir(parents=True, exist_ok=True)
+        for f in files:
+            m = load_car_model(f)
+            save_parts(annotate_mesh(m.vertices, m.faces, m.name, m.car_type)[0], tmp / f"{m.name}.json")
+        try:
+            tmp.rename(out)
+        except OSError:
+            if not out.is_dir():
+                raise
+    return out
+
+
+class PairedWorldScenes:
+    """Edit scenes of a paired world's pairs: the closed image, K and every car of ``opening.json`` with
+    its model (``car_models_json``), part annotation (``parts``) and pose."""
+
+    def __init__(self, world_dir: str | Path):
+        import csv
+
+        self.root = Path(world_dir)
+        table = self.root / "car_models.csv"
+        if not table.is_file():
+            raise FileNotFoundError(f"{table}: missing (not a synthetic world)")
+        with table.open() as fh:
+            self.names = {int(r["id"]): r["name"] for r in csv.DictReader(fh)}
+        self._models: dict[str, tuple] = {}
+
+    def model(self, name: str):
+        if name not in self._models:
+            from augment.parts import load_parts
+            from datamodules.apollocar3d import load_car_model
+
+            m = load_car_model(self.root / "car_models_json" / f"{name}.json")
+            pp = self.root / "parts" / f"{name}.json"
+            self._models[name] = (m, load_parts(pp, num_faces=len(m.faces)) if pp.is_file() else None)
+        return self._models[name]
+
+    def scene(self, pair):
+        """``augment.edit.Scene`` of a ``PairedSample`` (its closed image)."""
+        from augment.edit.scene import Scene, SceneCar
+
+        meta = pair.opening
+        where = self.root / "paired" / pair.pair_id / "opening.json"
+        H, W = pair.closed.shape[:2]
+        if list(meta.get("image_size", [])) != [W, H]:
+            raise ValueError(f"{where}: image_size {meta.get('image_size')} is not closed.png's {[W, H]}")
+        cars = []
+        for j, c in enumerate(meta["cars"]):
+            if int(c["car_id"]) not in self.names:
+                raise ValueError(f"{where}: cars[{j}].car_id {c['car_id']} is not in {self.root / 'car_models.csv'}")
+            name = self.names[int(c["car_id"])]
+            m, parts = self.model(name)
+            cars.append(SceneCar(vertices=m.vertices, faces=m.faces, pose=np.asarray(c["pose"], np.float64),
+                                 parts=parts, model=name, car_id=int(c["car_id"])))
+        i = int(meta["car_index"])
+        if not 0 <= i < len(cars) or cars[i].model != meta["model"]:
+            raise ValueError(f"{where}: car_index {i} does not name model {meta['model']!r} in cars")
+        return Scene(image=pair.closed, K=np.asarray(meta["K"], np.float64), cars=cars, image_id=pair.pair_id)
+
+
+def paired_fidelity(world_dir: str | Path, min_region: int = 50) -> dict:
+    """Fidelity over every pair of a paired world (``fidelity.*``); pairs whose opened part shows fewer
+    than ``min_region`` pixels in the ground truth are skipped and counted (``skipped_small_region``)."""
+    from augment.edit import PartMotion
+    from datamodules.synthetic import load_pairs
+
+    scenes = PairedWorldScenes(world_dir)
+    acc = _FidelityAccumulator()
+    pairs = load_pairs(world_dir)
+    skipped = 0
+    for pair in pairs:
+        region = pair.part_mask
+        if int(region.sum()) < min_region:
+            skipped += 1
+            continue
+        scene = scenes.scene(pair)
+        motion = (PartMotion(pair.opening["part"], float(pair.opening["angle_rad"])),)
+        acc.measure(scene, int(pair.opening["car_index"]), motion, pair.opened, region)
+    out = acc.result()
+    out["pairs"] = len(pairs)
+    out["skipped_small_region"] = skipped
+    return out
+
+
+def _print_fidelity(title: str, fid: dict) -> None:
+    print(f"\n{title} ({fid['count']} pairs, median over the opened part's region)")
+    rows = [[w, e, fid[w][e]["psnr"], fid[w][e]["ssim"], f"{fid[w][e]['beats_unedited']:.2f}"]
+            for w in WARP_NAMES for e in ENVMAP_KEYS]
+    rows.append(["unedited (closed image)", "-", fid["unedited"]["psnr"], fid["unedited"]["ssim"], "-"])
+    print_table(["warp", "envmap", "PSNR dB", "SSIM", "PSNR beats unedited"], rows)
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(x) for x in str(text).lower().replace(",", "x").split("x"))
+    except ValueError:
+        raise SystemExit(f"fidelity_resolution must be WxH, got {text!r}") from None
+    return w, h
 
 
 def main(argv: list[str]) -> dict:
     args = parse_kv(argv, {
-        "repeat": 3, "train_width": 1333, "fidelity": False, "files": 6,
+        "repeat": 3, "train_width": 1333, "speed": True, "fidelity": False, "files": 6,
+        "fidelity_source": "synthetic", "pairs": 24, "fidelity_resolution": "846x677",
+        "world_models": "synthetic", "world": "",
         "models_dir": str(SHARED_DIR / "apollocar3d" / "car_models_json"),
-        "parts_dir": str(FIXTURE_PARTS),
+        "parts_dir": "auto",
         "poses_dir": str(SHARED_DIR / "apollocar3d" / "car_poses"),
         "out": "",
     })
+    source = args["fidelity_source"]
+    if source not in ("synthetic", "real", "both"):
+        raise SystemExit(f"fidelity_source must be synthetic, real or both, got {source!r}")
     import numba
 
     numba.set_num_threads(1)
     cv2.setNumThreads(1)
-    models, poses = load_real(Path(args["models_dir"]), Path(args["parts_dir"]), Path(args["poses_dir"]))
-    poses = poses[: args["files"]]
     half = (1692, 1355)
-    tw = args["train_width"]
-    train = (tw, int(round(tw * 2710 / 3384)))
-    from augment.edit import STAGES
+    result: dict = {}
+    need_real = args["speed"] or (args["fidelity"] and source in ("real", "both"))
+    if need_real:
+        models, poses = load_real(Path(args["models_dir"]), args["parts_dir"], Path(args["poses_dir"]))
+        poses = poses[: args["files"]]
+        result.update(models=sorted(models), pose_files=len(poses))
+    if args["speed"]:
+        tw = args["train_width"]
+        train = (tw, int(round(tw * 2710 / 3384)))
+        from augment.edit import STAGES
 
-    result = {"ms_per_vehicle": {}, "resolution": {"half": list(half), "train": list(train)},
-              "models": sorted(models), "pose_files": len(poses)}
-    rows = []
-    for res_name, size in (("half", half), ("train", train)):
-        for warp in ("inverse", "forward_knn"):
-            med, n = _speed(models, poses, size, warp, args["repeat"])
-            key = warp if res_name == "half" else f"{warp}@train"
-            result["ms_per_vehicle"][key] = med
-            result["ms_per_vehicle"][key]["vehicles"] = n
-            rows.append([f"{size[0]}x{size[1]}", warp, n] + [med[s] for s in STAGES + ("total",)])
-    print("median ms per edited vehicle (one core)")
-    print_table(["resolution", "warp", "vehicles", *STAGES, "total"], rows)
-    if args["fidelity"]:
-        fid, count = _fidelity(models, poses, half)
+        result.update(ms_per_vehicle={}, resolution={"half": list(half), "train": list(train)})
+        rows = []
+        for res_name, size in (("half", half), ("train", train)):
+            for warp in ("inverse", "forward_knn"):
+                med, n = _speed(models, poses, size, warp, args["repeat"])
+                key = warp if res_name == "half" else f"{warp}@train"
+                result["ms_per_vehicle"][key] = med
+                result["ms_per_vehicle"][key]["vehicles"] = n
+                rows.append([f"{size[0]}x{size[1]}", warp, n] + [med[s] for s in STAGES + ("total",)])
+        print("median ms per edited vehicle (one core)")
+        print_table(["resolution", "warp", "vehicles", *STAGES, "total"], rows)
+    if args["fidelity"] and source in ("synthetic", "both"):
+        if args["world"]:
+            world = Path(args["world"])
+        else:
+            from datamodules.synthetic import ensure_world
+
+            settings = paired_world_settings(args["pairs"], _size(args["fidelity_resolution"]),
+                                             args["world_models"], args["models_dir"], args["parts_dir"],
+                                             args["poses_dir"])
+            world = ensure_world(settings, progress=False)
+        fid = paired_fidelity(world)
+        fid["world"] = str(world)
+        fid["world_models"] = args["world_models"] if not args["world"] else "given"
         result["fidelity"] = fid
-        result["fidelity"]["count"] = count
-        print(f"\nfidelity over the opened part's region ({count} pairs, median)")
-        print_table(["warp", "envmap", "PSNR dB", "SSIM"],
-                    [[w, e, fid[w][e]["psnr"], fid[w][e]["ssim"]] for w in ("forward_knn", "inverse")
-                     for e in ("envmap", "no_envmap")])
+        _print_fidelity(f"fidelity, synthetic world paired renders ({world.name})", fid)
+    if args["fidelity"] and source in ("real", "both"):
+        fid = _fidelity(models, poses, half, max_pairs=args["pairs"])
+        result["fidelity_real"] = fid
+        _print_fidelity(f"fidelity, real models, stand-in renders at {half[0]}x{half[1]}", fid)
     write_json(result, "augment", args["out"] or None)
     return result
