@@ -14,7 +14,7 @@ preview:
   num: 6                  # source images
   source: real            # real: ApolloCar3D models + car_poses, rendered shaded (no real images shipped)
   models_dir: ${paths.shared_dir}/apollocar3d/car_models_json
-  parts_dir: null         # vusnet-parts/1 files; null: the fixtures shipped in tests/fixtures/parts
+  parts_dir: null         # vusnet-parts/1 files <model>.json; null: annotate the models automatically
   poses_dir: ${paths.shared_dir}/apollocar3d/car_poses
   width: 1692             # source resolution (ApolloCar3D half resolution)
   p_edit: 1.0             # preview edits every eligible car (when augment.edit is set)

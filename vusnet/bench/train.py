@@ -9,7 +9,7 @@ both; ``step_ratio`` is the median over pairs of t_VUS / t_plain (target <= 1.1)
 
 The data side: ``augment_ms_per_image`` is the median time of one VUS edit of a whole image
 (``augment.edit.edit_scene``: every car that passes the sampler edited) on scenes of the real ApolloCar3D
-car models and car_poses under ``../shared`` at the benchmark's image size, one core. It is ``null`` (with
+car models (automatic part annotations) and car_poses under ``../shared`` at the benchmark's image size, one core. It is ``null`` (with
 ``augment_note`` saying why) when the editing code or that material is not available.
 
 Usage::
@@ -67,19 +67,19 @@ def augment_ms_per_image(size: tuple[int, int], files: int) -> tuple[float | Non
         import numpy as np
 
         from augment.edit import EditConfig, edit_scene
-        from vusnet.bench.augment import FIXTURE_PARTS, build_scene, load_real
+        from vusnet.bench.augment import build_scene, load_real
         from vusnet.paths import SHARED_DIR
     except ImportError as e:
         return None, f"VUS editing not importable: {e}"
     root = SHARED_DIR / "apollocar3d"
-    if not (root / "car_models_json").is_dir() or not (root / "car_poses").is_dir() or not FIXTURE_PARTS.is_dir():
-        return None, f"no real car models/poses under {root} or part annotations under {FIXTURE_PARTS}"
+    if not (root / "car_models_json").is_dir() or not (root / "car_poses").is_dir():
+        return None, f"no real car models/poses under {root}"
     import cv2
     import numba
 
     numba.set_num_threads(1)
     cv2.setNumThreads(1)
-    models, poses = load_real(root / "car_models_json", FIXTURE_PARTS, root / "car_poses")
+    models, poses = load_real(root / "car_models_json", "auto", root / "car_poses")
     times = []
     for i, cars in enumerate(poses[:files]):
         scene = build_scene(models, cars, size)

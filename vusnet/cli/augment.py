@@ -96,7 +96,7 @@ def _zoom_box(labels, shape, margin=0.35, people=()):
 
 def preview(cfg: DictConfig) -> Path:
     from augment.edit import EditConfig, edit_scene
-    from vusnet.bench.augment import FIXTURE_PARTS, build_scene, load_real
+    from vusnet.bench.augment import build_scene, load_real
 
     p = cfg.preview
     edit_cfg = cfg.augment.edit
@@ -109,8 +109,7 @@ def preview(cfg: DictConfig) -> Path:
         config = EditConfig.from_dict(d)
     if p.source != "real":
         raise SystemExit(f"preview.source: {p.source!r} is not available (expected 'real')")
-    models, poses = load_real(Path(p.models_dir), Path(p.parts_dir) if p.parts_dir else FIXTURE_PARTS,
-                              Path(p.poses_dir))
+    models, poses = load_real(Path(p.models_dir), p.parts_dir, Path(p.poses_dir))
     width = int(p.width)
     size = (width, int(round(width * 2710 / 3384)))
     rng = np.random.default_rng(int(cfg.seed))
