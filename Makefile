@@ -25,7 +25,10 @@ test: install
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
 bench: install
-	$(BIN)/vusnet-bench raster
+	$(BIN)/vusnet-bench raster out=outputs/bench/raster.json
+	$(BIN)/vusnet-bench augment fidelity=true out=outputs/bench/augment.json
+	$(BIN)/vusnet-bench vhi out=outputs/bench/vhi.json
+	$(BIN)/vusnet-bench train out=outputs/bench/train.json
 
 clean:
 	rm -rf $(VENV) build *.egg-info
