@@ -16,6 +16,7 @@ from vusnet.lit import VUSLitModule
 from vusnet.models.toy import toy_batch
 
 REPO = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.slow  # each test runs an entry point in a subprocess on a built world
 WORLD = ["data.image_size=[160,128]", "data.num_workers=0",
          *(f"++data.world.{k}={v}" for k, v in dict(num_images=2, num_test_images=2, resolution="[160,128]", seed=3,
                                                      num_models=3, workers=1).items()),
