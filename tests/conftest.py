@@ -84,3 +84,18 @@ def real_parts_dir(real_models, tmp_path_factory) -> Path:
         ann, _ = annotate_mesh(m.vertices, m.faces, m.name, m.car_type)
         save_parts(ann, out / f"{m.name}.json")
     return out
+
+
+@pytest.fixture(scope="session")
+def body():
+    """The anny body model; its asset is exported once (needs anny) into outputs/cache/human when missing."""
+    import importlib.util
+
+    from augment.human.asset import default_asset_path
+
+    path = default_asset_path()
+    if not path.exists() and importlib.util.find_spec("anny") is None:
+        pytest.skip(f"{path} missing and the 'anny' package is not installed (pip install anny) to build it")
+    from augment.human.body import load_body_model
+
+    return load_body_model()

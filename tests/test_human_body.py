@@ -8,17 +8,6 @@ import pickle
 import numpy as np
 import pytest
 
-from augment.human.asset import default_asset_path
-
-
-@pytest.fixture(scope="module")
-def body():
-    """The body model; builds the asset once (needs anny) into outputs/cache/human when missing."""
-    path = default_asset_path()
-    if not path.exists() and importlib.util.find_spec("anny") is None:
-        pytest.skip(f"{path} missing and the 'anny' package is not installed (pip install anny) to build it")
-    from augment.human.body import load_body_model
-    return load_body_model()
 
 
 def test_rest_pose_skins_to_rest(body):

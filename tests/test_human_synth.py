@@ -7,27 +7,15 @@ same seed -> same sample.
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy import ndimage
 
-from augment.human.asset import default_asset_path
-
 FIXTURE = Path(__file__).parent / "fixtures" / "human_parts_xiandai-suonata.json"
 CASES = [("door_fl", "get_in", 0), ("door_fl", "get_out", 1), ("trunk", "place_luggage", 2),
          ("trunk", "remove_luggage", 2), ("bonnet", "repair_engine", 3)]
-
-
-@pytest.fixture(scope="module")
-def body():
-    path = default_asset_path()
-    if not path.exists() and importlib.util.find_spec("anny") is None:
-        pytest.skip(f"{path} missing and the 'anny' package is not installed (pip install anny) to build it")
-    from augment.human.body import load_body_model
-    return load_body_model()
 
 
 @pytest.fixture(scope="module")
