@@ -29,8 +29,9 @@ from datamodules.transforms import TrainTransform
 
 log = logging.getLogger(__name__)
 
-#: Errors that make one sample unusable without stopping training.
-SAMPLE_ERRORS = (ApolloDataError, PartAnnotationError, cv2.error, ValueError, OSError)
+#: Errors of a sample's files (unreadable image, broken model or annotation) that skip the sample without
+#: stopping training. Other exceptions are bugs and propagate.
+SAMPLE_ERRORS = (ApolloDataError, PartAnnotationError, cv2.error, OSError)
 
 
 class ApolloSceneSource:
@@ -61,18 +62,27 @@ class ApolloSceneSource:
         return n if self.max_images is None else min(n, int(self.max_images))
 
     def parts(self, car_id: int):
+        """The model's part annotation, or None (missing or unreadable: logged once, its cars never edited)."""
         if car_id not in self._parts:
             model = self.tree.model(car_id)
             path = self.parts_dir / f"{model.name}.json"
-            if path.is_file():
-                self._parts[car_id] = load_parts(path, num_faces=len(model.faces))
+            self._parts[car_id] = None
+            if not path.is_file():
+                self.missing_parts.add(model.name)
+                log.warning("%s: no part annotation for model %s: its cars are labelled, never edited",
+                            self.parts_dir, model.name)
             else:
-                self._parts[car_id] = None
-                if model.name not in self.missing_parts:
+                try:
+                    self._parts[car_id] = load_parts(path, num_faces=len(model.faces))
+                except PartAnnotationError as e:
                     self.missing_parts.add(model.name)
-                    log.warning("%s: no part annotation for model %s: its cars are labelled, never edited",
-                                self.parts_dir, model.name)
+                    log.warning("%s: unusable part annotation (%s): cars of %s are labelled, never edited",
+                                path, e, model.name)
         return self._parts[car_id]
+
+    def describe(self, index: int) -> str:
+        """The image file of sample ``index`` (for messages)."""
+        return str(self.tree[index].image_path)
 
     def scene(self, index: int) -> Scene:
         s = self.tree[index]
@@ -137,7 +147,6 @@ class AugmentedDataset(torch.utils.data.Dataset):
         rng = self.rng(epoch, index)
         scene = self.source.scene(index)
         result = edit_scene(scene, rng, self.edit, edits=[] if self.edit is None else None)
-        self.edit_stats.update(result.stats)
         instances = []
         position: dict[int, int] = {}  # car index in the scene -> position in ``instances``
         for lab in result.labels:
@@ -161,22 +170,37 @@ class AugmentedDataset(torch.utils.data.Dataset):
                 extra={"interaction": {"vehicle_index": position[person.car_index], "part": person.part,
                                        "label": person.label}}))
         sample = Sample(image=result.image, instances=instances, image_id=int(index), file_name=str(scene.image_id),
-                        ignore=scene.ignore_mask, meta={"K": scene.K, "epoch": int(epoch)})
+                        ignore=scene.ignore_mask,
+                        meta={"K": scene.K, "epoch": int(epoch), "edit_stats": dict(result.stats)})
         if self.transform is not None:
             sample = self.transform(sample, rng)
         return sample
 
     def __getitem__(self, key):
+        """``(image, target)`` of ``(epoch, index)``; ``target["sample_stats"]`` counts the samples skipped on
+        the way (``skipped/<reason>``) and the sampler's edit counts (``edit/<reason>``), which the
+        LightningModule sums into per-epoch metrics (DataLoader workers hold their own copies of the
+        dataset, so counters kept here would never reach the training process)."""
         epoch, index = key if isinstance(key, tuple) else (0, key)
         n = len(self)
+        skipped: Counter[str] = Counter()
         for attempt in range(self.max_retries + 1):
             i = (int(index) + attempt) % n
             try:
-                return to_tensors(self.sample(epoch, i), keep_categories=self.keep_categories)
+                sample = self.sample(epoch, i)
             except SAMPLE_ERRORS as e:
                 reason = type(e).__name__
+                skipped[reason] += 1
                 self.skipped[reason] += 1
-                log.warning("skipping sample %d (epoch %d): %s: %s", i, epoch, reason, e)
+                where = self.source.describe(i) if hasattr(self.source, "describe") else f"index {i}"
+                log.warning("skipping sample %d (epoch %d, %s): %s: %s", i, epoch, where, reason, e)
+                continue
+            stats = sample.meta.get("edit_stats", {})
+            self.edit_stats.update(stats)
+            image, target = to_tensors(sample, keep_categories=self.keep_categories)
+            target["sample_stats"] = {**{f"skipped/{k}": int(v) for k, v in skipped.items()},
+                                      **{f"edit/{k}": int(v) for k, v in stats.items()}}
+            return image, target
         raise RuntimeError(f"{self.max_retries + 1} consecutive samples from index {index} failed; "
                            f"skipped so far: {dict(self.skipped)}")
 

@@ -48,3 +48,30 @@ def test_same_seed_same_samples_whatever_the_workers(cache):
     assert _same(ref, _batches(cache, workers=2))
     assert not _same(ref, _batches(cache, workers=0, seed=1))
     assert not _same(ref, _batches(cache, workers=0, epoch=1))
+
+
+def test_a_broken_image_is_skipped_counted_and_named(cache, tmp_path, caplog):
+    import logging
+    import shutil
+
+    from datamodules.augmented import ApolloSceneSource, synthetic_world
+
+    root = tmp_path / "world"
+    shutil.copytree(synthetic_world(WORLD, cache), root)
+    src = ApolloSceneSource(root, split="train")
+    broken = src.tree[1].image_path
+    broken.write_bytes(b"not a jpeg")
+    # One model's part annotation is unreadable: its cars stay labelled, never edited, logged once.
+    bad_parts = sorted((root / "parts").glob("*.json"))[0]
+    bad_parts.write_text("{not json")
+    ds = AugmentedDataset(source=src, edit=EDIT, seed=0)
+    with caplog.at_level(logging.WARNING):
+        _, t0 = ds[(0, 0)]
+        image, t1 = ds[(0, 1)]
+        ds[(0, 2)]
+    assert t0["sample_stats"].get("skipped/ApolloDataError", 0) == 0
+    reason = next(k for k in t1["sample_stats"] if k.startswith("skipped/"))
+    assert t1["sample_stats"][reason] == 1  # index 1 was skipped, index 2 served in its place
+    assert any(str(broken) in r.getMessage() for r in caplog.records)
+    assert sum(str(bad_parts) in r.getMessage() for r in caplog.records) == 1
+    assert "edit/edited" in t0["sample_stats"] and image.shape[0] == 3

@@ -9,6 +9,7 @@ eval_batch_size: 2
 # Augmentation in the training process: on 2 CPU cores DataLoader workers compete with the training step's
 # threads and slow it down several times. On a GPU machine raise it (data.num_workers=8).
 num_workers: 0
+persistent_workers: true  # workers keep their caches (car models, part annotations) across epochs
 seed: ${seed}
 # The world is rendered at 1/4 of ApolloCar3D's 3384 x 2710 (846 x 677) and edited at that size; the CPU
 # default trains and evaluates at half of it. The paper's scale: data.image_size=[846,677] (or larger).

@@ -4,6 +4,7 @@ _target_: datamodules.datamodule.VUSDataModule
 batch_size: 2
 eval_batch_size: 2
 num_workers: 2
+persistent_workers: true  # workers keep their caches (car models, part annotations) across epochs
 seed: ${seed}
 image_size: [846, 677]
 train_file: ???

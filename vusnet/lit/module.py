@@ -160,8 +160,18 @@ class VUSLitModule(L.LightningModule):
             tb.add_image(f"{tag}/{i}", img, self.global_step, dataformats="HWC")
 
     # ------------------------------------------------------------------------------------- training
+    def _log_sample_stats(self, targets: list[dict]) -> None:
+        """Sum the data side's per-sample counts (skipped samples by reason, edit outcomes) per epoch."""
+        totals: dict[str, float] = {}
+        for t in targets:
+            for k, v in (t.pop("sample_stats", None) or {}).items():
+                totals[k] = totals.get(k, 0.0) + float(v)
+        for k, v in totals.items():
+            self.log(f"data/{k}", v, on_step=False, on_epoch=True, reduce_fx="sum", batch_size=len(targets))
+
     def training_step(self, batch, batch_idx: int) -> torch.Tensor:
         images, targets = self.unpack(batch)
+        self._log_sample_stats(targets)
         losses = self.model(images, targets)
         loss = sum(losses.values())
         bs = len(images)
