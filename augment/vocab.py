@@ -5,6 +5,8 @@ Defined once here and imported everywhere else (DESIGN.md, "Contracts").
 
 from __future__ import annotations
 
+import numpy as np
+
 #: The 12 binary state items, in the order of the paper's dataset table.
 STATE_ITEMS: tuple[str, ...] = (
     "bonnet_lifted",
@@ -78,5 +80,11 @@ CATEGORIES: tuple[dict, ...] = (
     {"id": CATEGORY_CAR_UNCOMMON, "name": "car_uncommon", "supercategory": "vehicle"},
     {"id": CATEGORY_PERSON, "name": "person", "supercategory": "person"},
 )
+
+
+def category_from_states(states: np.ndarray) -> int:
+    """``CATEGORY_CAR_UNCOMMON`` (2) when any state item is set, else ``CATEGORY_CAR`` (1)."""
+    return CATEGORY_CAR_UNCOMMON if np.any(states) else CATEGORY_CAR
+
 
 INTERACTION_LABELS: tuple[str, ...] = ("get_in", "get_out", "place_luggage", "remove_luggage", "repair_engine")

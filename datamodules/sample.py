@@ -10,7 +10,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from augment.vocab import CATEGORY_CAR_UNCOMMON, NUM_STATES
+from augment.masks import bbox_from_mask
+from augment.vocab import NUM_STATES
 
 
 @dataclass
@@ -54,11 +55,8 @@ class Sample:
 
 def box_from_mask(mask: np.ndarray) -> np.ndarray:
     """(4,) float32 tight ``x0, y0, x1, y1`` box of a mask in pixel-edge coordinates; zeros when empty."""
-    rows = np.flatnonzero(mask.any(axis=1))
-    if rows.size == 0:
-        return np.zeros(4, dtype=np.float32)
-    cols = np.flatnonzero(mask.any(axis=0))
-    return np.array([cols[0], rows[0], cols[-1] + 1, rows[-1] + 1], dtype=np.float32)
+    x, y, w, h = bbox_from_mask(mask)
+    return np.array([x, y, x + w, y + h], dtype=np.float32)
 
 
 def to_tensors(sample: Sample, keep_categories: tuple[int, ...] | None = None, min_area: int = 1):
@@ -93,11 +91,6 @@ def to_tensors(sample: Sample, keep_categories: tuple[int, ...] | None = None, m
     }
     image = torch.from_numpy(np.ascontiguousarray(sample.image.transpose(2, 0, 1))).float().div_(255.0)
     return image, target
-
-
-def category_from_states(states: np.ndarray) -> int:
-    """2 (car_uncommon) when any state item is set, else 1 (car)."""
-    return CATEGORY_CAR_UNCOMMON if np.any(states) else 1
 
 
 def collate(batch):

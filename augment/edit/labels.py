@@ -16,8 +16,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from augment.masks import bbox_from_mask
 from augment.raster import Raster
-from augment.vocab import CATEGORY_CAR, CATEGORY_CAR_UNCOMMON, NUM_STATES, STATE_INDEX
+from augment.vocab import NUM_STATES, STATE_INDEX, category_from_states
 
 
 @dataclass
@@ -54,15 +55,6 @@ def state_vector(items: list[str] | tuple[str, ...]) -> np.ndarray:
     for it in items:
         s[STATE_INDEX[it]] = 1
     return s
-
-
-def bbox_from_mask(mask: np.ndarray) -> tuple[float, float, float, float]:
-    """Tight (x, y, w, h) of a bool mask in pixel-square units; zeros when empty."""
-    rows = np.flatnonzero(mask.any(axis=1))
-    if rows.size == 0:
-        return (0.0, 0.0, 0.0, 0.0)
-    cols = np.flatnonzero(mask.any(axis=0))
-    return (float(cols[0]), float(rows[0]), float(cols[-1] - cols[0] + 1), float(rows[-1] - rows[0] + 1))
 
 
 def build_labels(state: Raster, cars: list, edits: dict[int, dict], ignore_mask: np.ndarray | None = None,
@@ -104,7 +96,7 @@ def build_labels(state: Raster, cars: list, edits: dict[int, dict], ignore_mask:
             ignore = bool(np.count_nonzero(ignore_mask & mask) > ignore_fraction * counts[i])
         labels.append(CarLabel(
             car_index=i, car_id=int(car.car_id),
-            category=CATEGORY_CAR_UNCOMMON if states.any() else CATEGORY_CAR,
+            category=category_from_states(states),
             states=states, bbox=bbox_from_mask(mask), area=int(counts[i]), mask=mask, part_mask=part_mask,
             parts=parts, pose=np.asarray(car.pose, dtype=np.float64), ignore=ignore))
     return labels

@@ -16,17 +16,17 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from augment.camera import APOLLO_CAMERA_5, APOLLO_IMAGE_SIZE, scale_intrinsics
+from augment.camera import APOLLO_CAMERA_5, APOLLO_IMAGE_SIZE, model_to_camera, scale_intrinsics
+from augment.masks import bbox_from_mask
 from augment.parts import PartAnnotation, load_parts, save_parts
 from augment.raster import rasterize
-from augment.camera import model_to_camera
-from augment.vocab import CATEGORIES, CATEGORY_CAR, CATEGORY_CAR_UNCOMMON, CATEGORY_PERSON, PART_OPEN_STATE
+from augment.vocab import CATEGORIES, CATEGORY_PERSON, PART_OPEN_STATE, category_from_states
 from datamodules.apollo_models import APOLLO_CAR_MODELS
-from datamodules.apollocar3d import CarModel, CarPose, load_car_model, read_image, save_car_model, save_car_poses
+from datamodules.apollocar3d import CarPose, load_car_model, read_image, save_car_model, save_car_poses
 from datamodules.synthetic.cars import BODY_KINDS, make_car, real_model_materials
 from datamodules.synthetic.poses import PoseDistribution, load_real_poses
 from datamodules.synthetic.render import CarAsset, CarInstance, RenderResult, Scene, render_scene
-from datamodules.synthetic.scene import sample_scene, sample_states
+from datamodules.synthetic.scene import sample_scene
 
 log = logging.getLogger(__name__)
 
@@ -194,12 +194,6 @@ def _visible_rate(car: CarInstance, scene: Scene, visible: int) -> float:
     return float(visible / full) if full else 0.0
 
 
-def _mask_bbox(mask: np.ndarray) -> list[float]:
-    rows = np.nonzero(mask.any(axis=1))[0]
-    cols = np.nonzero(mask.any(axis=0))[0]
-    return [float(cols[0]), float(rows[0]), float(cols[-1] - cols[0] + 1), float(rows[-1] - rows[0] + 1)]
-
-
 def _car_poses(scene: Scene, res: RenderResult) -> list[CarPose]:
     out = []
     for car, m in zip(scene.cars, res.instance_masks):
@@ -234,8 +228,8 @@ def _coco_annotations(scene: Scene, res: RenderResult, min_area: int) -> list[di
             continue
         states = car.state_vector()
         anns.append({
-            "category_id": CATEGORY_CAR_UNCOMMON if states.any() else CATEGORY_CAR,
-            "bbox": _mask_bbox(m), "segmentation": encode_mask(m), "area": float(area), "iscrowd": 0,
+            "category_id": category_from_states(states),
+            "bbox": list(bbox_from_mask(m)), "segmentation": encode_mask(m), "area": float(area), "iscrowd": 0,
             "segmentation_part": encode_mask(pm) if pm.any() else [],
             "states": [int(x) for x in states], "car_id": int(car.asset.car_id),
             "pose": [float(x) for x in car.pose], "car_index": i,
