@@ -235,3 +235,18 @@ def interpolate(raster: Raster, attributes: np.ndarray, faces: np.ndarray, mesh_
     tri = np.asarray(faces)[fid]
     A = np.asarray(attributes, dtype=np.float64)
     return (A[tri[:, 0]] * b[:, 0:1] + A[tri[:, 1]] * b[:, 1:2] + A[tri[:, 2]] * b[:, 2:3])
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(V, 3) area-weighted unit vertex normals: the sum of the adjacent faces' ``(v1 - v0) x (v2 - v0)``.
+
+    Follows the faces' winding (see the back-face convention above); a vertex whose face normals cancel
+    gets a zero normal.
+    """
+    V = np.asarray(vertices)
+    F = np.asarray(faces)
+    fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    vn = np.zeros_like(V)
+    for k in range(3):
+        np.add.at(vn, F[:, k], fn)
+    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)

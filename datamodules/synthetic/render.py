@@ -20,9 +20,9 @@ import numpy as np
 
 from augment.camera import model_to_camera, pixel_rays, pose_to_rt, rotate_about_hinge
 from augment.parts import PartAnnotation
-from augment.raster import Raster, rasterize
+from augment.raster import Raster, rasterize, vertex_normals
 from augment.shading import EnvMap, linear_to_srgb, shade, srgb_to_linear
-from augment.vocab import LIGHT_STATE_PARTS, MOVABLE_PARTS, PART_NAMES, PART_OPEN_STATE, STATE_INDEX, NUM_STATES
+from augment.vocab import LIGHT_STATE_PARTS, NUM_STATES, PART_NAMES, PART_OPEN_STATE, STATE_INDEX
 from datamodules.apollocar3d import CarModel
 from datamodules.synthetic.cars import MAT
 from datamodules.synthetic.poses import Road
@@ -156,14 +156,6 @@ class RenderResult:
     raster: Raster
     instance_masks: list[np.ndarray]  # per car (H, W) bool, visible pixels
     part_masks: list[np.ndarray]  # per car (H, W) bool, visible pixels of its parts in non-default state
-
-
-def _vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-    vn = np.zeros_like(V)
-    for k in range(3):
-        np.add.at(vn, F[:, k], fn)
-    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
 
 
 def _ground(st: "Structure", road: Road) -> np.ndarray:
@@ -415,7 +407,7 @@ def render_scene(scene: Scene) -> RenderResult:
         if not m.any():
             continue
         Vc, F = posed[i], car.asset.faces
-        vn = _vertex_normals(Vc, F)
+        vn = vertex_normals(Vc, F)
         tri = F[fid]
         b = bary_all[m]
         nrm = vn[tri[:, 0]] * b[:, 0:1] + vn[tri[:, 1]] * b[:, 1:2] + vn[tri[:, 2]] * b[:, 2:3]
