@@ -48,7 +48,8 @@ class OpenedCar:
 
     Attributes:
         crop: window of the full image.
-        K: (3, 3) intrinsics of the crop.
+        K: (3, 3) intrinsics of the crop (``crop.shift_K(K_full)``).
+        K_full: (3, 3) intrinsics of the full image.
         raster: fragments of the opened car alone, crop-sized (``mesh_id`` 0).
         face_part: (h, w) int16 ``PART_NAMES`` index of the visible face, -1 body, -2 empty.
         moved: (h, w) bool, visible face belongs to a moved part.
@@ -58,6 +59,7 @@ class OpenedCar:
 
     crop: Crop
     K: np.ndarray
+    K_full: np.ndarray
     raster: Raster
     face_part: np.ndarray
     moved: np.ndarray
@@ -104,8 +106,8 @@ def render_opened(car: SceneCar, motions: tuple[PartMotion, ...], K: np.ndarray,
     face_part = np.where(fid >= 0, data.face_part[np.maximum(fid, 0)], np.int16(-2)).astype(np.int16)
     moved_ids = np.array([PART_INDEX[m.part] for m in motions], dtype=np.int16)
     moved = np.isin(face_part, moved_ids)
-    return OpenedCar(crop=crop, K=Kc, raster=raster, face_part=face_part, moved=moved, vertices_closed=closed,
-                     vertices_open=opened, motions=tuple(motions))
+    return OpenedCar(crop=crop, K=Kc, K_full=np.array(K, dtype=np.float64), raster=raster, face_part=face_part,
+                     moved=moved, vertices_closed=closed, vertices_open=opened, motions=tuple(motions))
 
 
 # ------------------------------------------------------------------------------------------- eqs. 3-4
@@ -210,7 +212,7 @@ def warp_forward_knn(image: np.ndarray, scene_raster: Raster, car_index: int, ca
         if rows.size == 0:
             continue
         uv = np.stack([cols + crop.x0, rows + crop.y0], axis=1).astype(np.float64)
-        P = backproject(uv, depth, _full_K(opened), R_g, t_g)  # eq. 1, model frame
+        P = backproject(uv, depth, opened.K_full, R_g, t_g)  # eq. 1, model frame
         R_o, t_o = part_rotation(car, m)
         moved = (P - t_o) @ R_o.T + t_o  # eq. 2, inner part
         uv_new, z_new = project(moved @ R_g.T + t_g, opened.K)  # eq. 2, crop pixel coords
@@ -249,14 +251,6 @@ def warp_forward_knn(image: np.ndarray, scene_raster: Raster, car_index: int, ca
     return out
 
 
-def _full_K(opened: OpenedCar) -> np.ndarray:
-    """Full-image intrinsics from the crop's (undo the principal-point shift)."""
-    K = opened.K.copy()
-    K[0, 2] += opened.crop.x0
-    K[1, 2] += opened.crop.y0
-    return K
-
-
 def _fallback_colour(img_crop: np.ndarray, scene_raster: Raster, car_index: int, crop: Crop) -> np.ndarray:
     own = scene_raster.mesh_id[crop.slices] == car_index
     if own.any():
@@ -293,8 +287,7 @@ def warp_inverse(image: np.ndarray, scene_raster: Raster, car_index: int, car: S
     tri = data.faces[fid]
     Vc = opened.vertices_closed
     P = Vc[tri[:, 0]] * b[:, 0:1] + Vc[tri[:, 1]] * b[:, 1:2] + Vc[tri[:, 2]] * b[:, 2:3]
-    K_full = _full_K(opened)
-    uv, z = project(P, K_full)
+    uv, z = project(P, opened.K_full)
     H, W = scene_raster.depth.shape
     ok = np.isfinite(uv[:, 0]) & (z > 0)
     u = np.where(ok, uv[:, 0], -10.0)

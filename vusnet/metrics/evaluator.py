@@ -34,6 +34,7 @@ import torch
 from pycocotools import mask as mask_utils
 
 from augment.vocab import CATEGORY_CAR, CATEGORY_CAR_UNCOMMON, STATE_ITEMS
+from datamodules.vus_coco import encode_mask
 from vusnet.metrics.coco import BACKENDS, coco_evaluate
 
 CLASSES = {CATEGORY_CAR: "car", CATEGORY_CAR_UNCOMMON: "car_uncommon"}
@@ -42,12 +43,7 @@ PART_CATEGORY = {"id": 1, "name": "dynamic_part"}
 
 def encode_masks(masks: np.ndarray) -> list[dict]:
     """RLE of binary masks (N, H, W) -> N COCO RLE dicts with ``str`` counts (JSON-ready)."""
-    if len(masks) == 0:
-        return []
-    rles = mask_utils.encode(np.asfortranarray(masks.transpose(1, 2, 0).astype(np.uint8)))
-    for r in rles:
-        r["counts"] = r["counts"].decode("ascii")
-    return rles
+    return [encode_mask(m) for m in masks]
 
 
 def xyxy_to_xywh(boxes: np.ndarray) -> np.ndarray:
