@@ -52,13 +52,6 @@ def resize(sample: Sample, size: tuple[int, int]) -> Sample:
     return replace(sample, image=image, instances=instances, ignore=_resize_mask(sample.ignore, size), meta=meta)
 
 
-def resize_short_side(sample: Sample, min_size: int, max_size: int) -> Sample:
-    """Resize so the short side is ``min_size`` unless the long side would exceed ``max_size``."""
-    H, W = sample.image.shape[:2]
-    s = min(min_size / min(H, W), max_size / max(H, W))
-    return resize(sample, (max(1, int(round(W * s))), max(1, int(round(H * s)))))
-
-
 def hflip(sample: Sample) -> Sample:
     """Mirror left-right: masks, boxes, keypoints (with COCO left/right swap) and state items."""
     W = sample.image.shape[1]

@@ -77,6 +77,9 @@ class VUSCocoDataset:
         image_root: folder the ``file_name`` fields are relative to (default: the JSON's folder, then its
             ``images/`` subfolder).
         strict: raise on a malformed annotation instead of skipping the image with a counted reason.
+
+    Crowd annotations (``iscrowd`` set) are not read: they are counted in ``skipped["iscrowd"]`` and logged
+    once when the file is loaded.
     """
 
     def __init__(self, ann_file: str | Path, image_root: str | Path | None = None, strict: bool = False):
@@ -95,12 +98,17 @@ class VUSCocoDataset:
         self.categories = doc.get("categories") or list(CATEGORIES)
         self.images = sorted(doc["images"], key=lambda im: im["id"])
         self.anns: dict[int, list[dict]] = {im["id"]: [] for im in self.images}
+        self.skipped: Counter[str] = Counter()
         for a in doc["annotations"]:
             if a.get("image_id") not in self.anns:
                 raise ApolloDataError(f"{self.ann_file}: annotation {a.get('id')} refers to unknown image_id "
                                       f"{a.get('image_id')}")
+            if a.get("iscrowd", 0):
+                self.skipped["iscrowd"] += 1
+                continue
             self.anns[a["image_id"]].append(a)
-        self.skipped: Counter[str] = Counter()
+        if self.skipped:
+            log.warning("%s: skipped %d annotations: %s", self.ann_file, sum(self.skipped.values()), dict(self.skipped))
 
     def __len__(self) -> int:
         return len(self.images)
@@ -121,8 +129,6 @@ class VUSCocoDataset:
         instances = []
         for a in self.anns[info["id"]]:
             where = f"{self.ann_file}: annotation {a.get('id')}"
-            if a.get("iscrowd", 0):
-                continue
             mask = decode_segmentation(a.get("segmentation"), H, W, where + " field 'segmentation'")
             part = decode_segmentation(a.get("segmentation_part"), H, W, where + " field 'segmentation_part'")
             kp = a.get("keypoints")

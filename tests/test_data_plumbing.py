@@ -103,6 +103,23 @@ def test_release_format_six_states_and_polygons(tmp_path):
         decode_segmentation({"counts": 5, "size": [2, 2]}, 2, 2, "x.json")
 
 
+def test_crowd_annotations_are_counted_in_skipped_and_logged_once(tmp_path, caplog):
+    import cv2
+
+    cv2.imwrite(str(tmp_path / "r.jpg"), np.zeros((50, 50, 3), np.uint8))
+    box = [[10, 10, 30, 10, 30, 30, 10, 30]]
+    anns = [{"id": k + 1, "image_id": 1, "category_id": 1, "bbox": [10, 10, 20, 20], "iscrowd": crowd,
+             "area": 400, "segmentation": box} for k, crowd in enumerate((0, 1, 1))]
+    doc = {"images": [{"id": 1, "file_name": "r.jpg", "width": 50, "height": 50}], "annotations": anns}
+    (tmp_path / "crowd.json").write_text(json.dumps(doc))
+    with caplog.at_level("WARNING", logger="datamodules.vus_coco"):
+        ds = VUSCocoDataset(tmp_path / "crowd.json")
+        ds[0], ds[0]
+    assert ds.skipped == {"iscrowd": 2}
+    assert [inst.extra["id"] for inst in ds[0].instances] == [1]
+    assert sum("iscrowd" in r.getMessage() and "crowd.json" in r.getMessage() for r in caplog.records) == 1
+
+
 def test_epoch_index_sampler_is_deterministic_and_shards():
     s = EpochIndexSampler(10, shuffle=True, seed=3, num_replicas=1, rank=0)
     s.set_epoch(1)

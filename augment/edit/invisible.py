@@ -106,19 +106,18 @@ def shade_reverse_side(points_cam: np.ndarray, normals_cam: np.ndarray, material
     return linear_to_srgb(rgb).astype(np.float32)
 
 
-def fill_interior(n: int, mode: str, rng: np.random.Generator, image: np.ndarray | None = None,
-                  gray: int = 72) -> np.ndarray:
-    """(n, 3) float32 colours for revealed interior pixels.
+def fill_interior(n: int, mode: str, rng: np.random.Generator, gray: int = 72) -> np.ndarray:
+    """(n, 3) float32 colours for revealed interior pixels of the constant modes.
 
-    ``gray``: the paper's constant gray; ``dark``: one random dark gray per call; ``patch``: a darkened
-    random patch of ``image`` (use :func:`interior_patch` for spatially coherent patches).
+    ``gray``: the paper's constant gray (level ``gray``); ``dark``: one random dark gray per call. The
+    ``patch`` mode of ``INTERIOR_MODES`` needs pixel positions and is :func:`interior_patch`.
     """
     if mode == "gray":
         return np.full((n, 3), float(gray), dtype=np.float32)
     if mode == "dark":
         level = float(rng.uniform(20.0, 80.0))
         return np.full((n, 3), level, dtype=np.float32)
-    raise ValueError(f"interior mode {mode!r}: expected one of {', '.join(INTERIOR_MODES)}")
+    raise ValueError(f"interior mode {mode!r}: fill_interior takes 'gray' or 'dark' ('patch' is interior_patch)")
 
 
 def interior_patch(image: np.ndarray, rows: np.ndarray, cols: np.ndarray, rng: np.random.Generator,
