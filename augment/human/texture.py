@@ -14,10 +14,11 @@ import numpy as np
 
 from augment.human.asset import REGION_INDEX
 from augment.human.body import BodyModel
+from augment.shading import srgb_to_linear
 
 PATTERNS: tuple[str, ...] = ("solid", "stripes", "checks", "noise")
 
-# Linear-albedo palettes (sRGB-looking values converted with ^2.2).
+# Palettes as sRGB values in [0, 1], converted to linear albedo with the sRGB curve (augment.shading).
 _SKIN_SRGB = np.array([[0.96, 0.80, 0.69], [0.90, 0.72, 0.58], [0.80, 0.60, 0.46], [0.66, 0.47, 0.34],
                        [0.50, 0.34, 0.24], [0.36, 0.24, 0.17]])
 _HAIR_SRGB = np.array([[0.08, 0.06, 0.05], [0.20, 0.13, 0.08], [0.38, 0.25, 0.14], [0.70, 0.56, 0.34],
@@ -29,7 +30,7 @@ _SHOE_SRGB = np.array([[0.08, 0.08, 0.08], [0.30, 0.20, 0.12], [0.85, 0.85, 0.85
 
 
 def _lin(c: np.ndarray) -> np.ndarray:
-    return np.power(np.clip(c, 0, 1), 2.2)
+    return srgb_to_linear(np.clip(c, 0, 1) * 255.0)
 
 
 def _pattern(kind: str, size: int, rng: np.random.Generator, a: np.ndarray, b: np.ndarray) -> np.ndarray:
