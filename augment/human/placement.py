@@ -69,6 +69,47 @@ def solid_from_surface(surface: np.ndarray, min_axes: int = 2) -> np.ndarray:
     return (count >= min_axes) | s
 
 
+class CarSolid:
+    """The closed car voxelised and the depth inside its solid: the part-independent (and costly) half of a
+    :class:`CarCollider`, shared by the colliders of the car's parts.
+
+    The depth grid is kept as the integer squared distance in voxels (uint16: the Euclidean distance
+    transform is the square root of an integer) and decoded through a lookup table, so it takes half the
+    memory of a float32 grid and gives the same float32 depths.
+
+    Args:
+        vertices, faces: the closed car (model frame, metres; faces 0-based).
+        voxel: voxel size (metres).
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, voxel: float = 0.03):
+        v = np.asarray(vertices, dtype=np.float64)
+        f = np.asarray(faces, dtype=np.int64)
+        self.voxel = voxel
+        self.lo = v.min(0) - 3 * voxel
+        self.shape = tuple(int(n) for n in np.ceil((v.max(0) + 3 * voxel - self.lo) / voxel).astype(np.int64) + 1)
+        pts, _ = sample_surface(v, f, voxel * 0.5)
+        surf = np.zeros(self.shape, dtype=bool)
+        idx = np.floor((pts - self.lo) / voxel).astype(np.int64)
+        surf[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+        dist = ndimage.distance_transform_edt(solid_from_surface(surf))  # voxels, 0 outside
+        sq = np.rint(dist * dist)
+        if sq.max() > np.iinfo(np.uint16).max:
+            raise ValueError(f"car solid too deep for its depth grid: {dist.max():.0f} voxels of {voxel} m")
+        self.sq_depth = sq.astype(np.uint16)
+        # Decoded as distance_transform_edt(...).astype(float32) * voxel would give it (0 outside).
+        self._lut = np.sqrt(np.arange(int(sq.max()) + 1, dtype=np.float64)).astype(np.float32) * voxel
+
+    def voxel_index(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(idx (N, 3) int64, inside (N,) bool)``: the voxel of each point and whether it lies in the grid."""
+        idx = np.floor((np.asarray(points) - self.lo) / self.voxel).astype(np.int64)
+        return idx, np.all((idx >= 0) & (idx < np.array(self.shape)), axis=1)
+
+    def depth_at(self, idx: np.ndarray) -> np.ndarray:
+        """(N,) float32 depth (metres) of in-grid voxels ``idx`` (N, 3)."""
+        return self._lut[self.sq_depth[idx[:, 0], idx[:, 1], idx[:, 2]]]
+
+
 class CarCollider:
     """Penetration test of points against a car with one part opened (model frame, see module docstring).
 
@@ -77,36 +118,45 @@ class CarCollider:
         part_faces: (N,) faces of the opened part; ``hinge_origin``, ``hinge_direction``: its hinge.
         voxel: voxel size of the solid (metres).
         opening_depth: free depth behind an opened bonnet/trunk lid (metres); 0 for doors.
+        solid: the car's :class:`CarSolid` when already built (it must be of these vertices and faces and
+            of ``voxel``); only the part's samples and the free space behind it are built then.
     """
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, part_faces: np.ndarray | None = None,
-                 hinge_origin=None, hinge_direction=None, voxel: float = 0.03, opening_depth: float = 0.0):
+                 hinge_origin=None, hinge_direction=None, voxel: float = 0.03, opening_depth: float = 0.0,
+                 solid: CarSolid | None = None):
         v = np.asarray(vertices, dtype=np.float64)
         f = np.asarray(faces, dtype=np.int64)
+        if solid is None:
+            solid = CarSolid(v, f, voxel)
+        elif solid.voxel != voxel:
+            raise ValueError(f"CarCollider: solid voxel {solid.voxel} differs from voxel {voxel}")
+        self.solid = solid
         self.voxel = voxel
-        self.lo = v.min(0) - 3 * voxel
-        shape = np.ceil((v.max(0) + 3 * voxel - self.lo) / voxel).astype(np.int64) + 1
-        pts, _ = sample_surface(v, f, voxel * 0.5)
-        surf = np.zeros(shape, dtype=bool)
-        idx = np.floor((pts - self.lo) / voxel).astype(np.int64)
-        surf[idx[:, 0], idx[:, 1], idx[:, 2]] = True
-        solid = solid_from_surface(surf)
-        self.depth = ndimage.distance_transform_edt(solid).astype(np.float32) * voxel  # 0 outside
+        self.lo = solid.lo
         self.part_points = np.zeros((0, 3))
         self.hinge = None
+        self._free: tuple[np.ndarray, np.ndarray] | None = None  # (offset (3,), bool crop of the grid)
         if part_faces is not None and len(part_faces):
             pf = f[np.asarray(part_faces, dtype=np.int64)]
             self.part_points, _ = sample_surface(v, pf, 0.01)
             self.hinge = (np.asarray(hinge_origin, dtype=np.float64), np.asarray(hinge_direction, dtype=np.float64))
             if opening_depth > 0:
-                # Free space just behind the part: voxels within opening_depth of its closed surface.
-                pi = np.floor((self.part_points - self.lo) / voxel).astype(np.int64)
-                pi = pi[np.all((pi >= 0) & (pi < shape), axis=1)]
-                not_part = np.ones(shape, dtype=bool)
-                not_part[pi[:, 0], pi[:, 1], pi[:, 2]] = False
-                near_part = ndimage.distance_transform_edt(not_part) * voxel < opening_depth
-                self.depth[near_part] = 0.0
-        self._tree = cKDTree(self.part_points) if len(self.part_points) else None
+                # Free space just behind the part: voxels within opening_depth of its closed surface, found
+                # in a crop of the grid around the part's voxels (every voxel outside it is farther).
+                pi, inside = solid.voxel_index(self.part_points)
+                pi = pi[inside]
+                if len(pi):
+                    r = int(np.ceil(opening_depth / voxel)) + 1
+                    off = np.maximum(pi.min(0) - r, 0)
+                    end = np.minimum(pi.max(0) + r + 1, np.array(solid.shape))
+                    not_part = np.ones(tuple(end - off), dtype=bool)
+                    q = pi - off
+                    not_part[q[:, 0], q[:, 1], q[:, 2]] = False
+                    self._free = (off, ndimage.distance_transform_edt(not_part) * voxel < opening_depth)
+        # Sliding-midpoint tree (no median balancing): same exact nearest distances, built and queried faster.
+        self._tree = (cKDTree(self.part_points, balanced_tree=False, compact_nodes=False)
+                      if len(self.part_points) else None)
         self.angle = 0.0
 
     def set_angle(self, angle: float) -> None:
@@ -115,12 +165,19 @@ class CarCollider:
         self.angle = float(angle)
 
     def solid_depth(self, points: np.ndarray) -> np.ndarray:
-        """(N,) depth (metres) of each point inside the closed car's solid (0 outside)."""
-        idx = np.floor((np.asarray(points) - self.lo) / self.voxel).astype(np.int64)
-        inside = np.all((idx >= 0) & (idx < np.array(self.depth.shape)), axis=1)
+        """(N,) depth (metres) of each point inside the closed car's solid (0 outside and in the free space
+        behind an opened lid)."""
+        idx, inside = self.solid.voxel_index(points)
         out = np.zeros(len(idx), dtype=np.float32)
         i = idx[inside]
-        out[inside] = self.depth[i[:, 0], i[:, 1], i[:, 2]]
+        d = self.solid.depth_at(i)
+        if self._free is not None:
+            off, free = self._free
+            j = i - off
+            near = np.flatnonzero(np.all((j >= 0) & (j < np.array(free.shape)), axis=1))
+            jn = j[near]
+            d[near[free[jn[:, 0], jn[:, 1], jn[:, 2]]]] = 0.0
+        out[inside] = d
         return out
 
     def part_distance(self, points: np.ndarray, upper: float = 0.1) -> np.ndarray:
@@ -458,5 +515,5 @@ def place_body(body: BodyModel, sample_fn, vertices: np.ndarray, faces: np.ndarr
                          f"(rejected: {dict(rejected)}; last: {last_reason})")
 
 
-__all__ = ["CarCollider", "Placement", "PlacementConfig", "PlacementError", "place_body", "two_bone_ik",
+__all__ = ["CarCollider", "CarSolid", "Placement", "PlacementConfig", "PlacementError", "place_body", "two_bone_ik",
            "box_mesh", "sample_surface", "MOTIONS", "MOTION_PARTS"]

@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from augment.camera import pixel_rays, project
+from augment.masks import bbox_from_mask
 from augment.raster import rasterize
 from augment.shading import EnvMap, linear_to_srgb, shade, srgb_to_linear
 
@@ -73,8 +74,8 @@ def _crop_box(points_cam: np.ndarray, K: np.ndarray, H: int, W: int, pad: int) -
 def render_human(image: np.ndarray, depth: np.ndarray, K: np.ndarray, verts_cam: np.ndarray, faces: np.ndarray,
                  uv: np.ndarray, face_uv: np.ndarray, texture: np.ndarray, ground_cam: tuple[np.ndarray, float],
                  env: EnvMap | None = None, luggage: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
-                 shadow_strength: float = 0.55, timings: dict | None = None) -> RenderOutput:
-    """Draw the person into a copy of ``image``.
+                 shadow_strength: float = 0.55, timings: dict | None = None, inplace: bool = False) -> RenderOutput:
+    """Draw the person into a copy of ``image`` (``inplace``: into ``image`` and ``depth`` themselves).
 
     Args:
         image: (H, W, 3) uint8 sRGB. depth: (H, W) float32 scene depth (camera z, metres, inf empty).
@@ -85,14 +86,16 @@ def render_human(image: np.ndarray, depth: np.ndarray, K: np.ndarray, verts_cam:
         env: lighting (None -> :func:`default_env`).
         luggage: ``(vertices_cam (8, 3), faces (12, 3), albedo (3,) linear)`` or None.
         timings: dict to add stage times (ms) to.
+        inplace: draw into ``image`` and ``depth`` (the output's ``image``/``depth`` are those arrays)
+            instead of full-frame copies, for callers that own the buffers.
     """
     import time
 
     t0 = time.perf_counter()
     env = env or default_env()
     H, W = depth.shape
-    out_img = image.copy()
-    out_depth = depth.copy()
+    out_img = image if inplace else image.copy()
+    out_depth = depth if inplace else depth.copy()
     person = np.zeros((H, W), bool)
     obj = np.zeros((H, W), bool)
     pts = verts_cam if luggage is None else np.concatenate([verts_cam, luggage[0]])
@@ -232,8 +235,5 @@ def keypoint_labels(keypoints_cam: np.ndarray, K: np.ndarray, scene_depth: np.nd
 
 
 def mask_bbox(mask: np.ndarray) -> list[float]:
-    """COCO ``[x, y, w, h]`` (pixels) of a boolean mask; zeros when empty."""
-    ys, xs = np.nonzero(mask)
-    if len(xs) == 0:
-        return [0.0, 0.0, 0.0, 0.0]
-    return [float(xs.min()), float(ys.min()), float(xs.max() - xs.min() + 1), float(ys.max() - ys.min() + 1)]
+    """COCO ``[x, y, w, h]`` (pixels) of a boolean mask; zeros when empty (``augment.masks.bbox_from_mask``)."""
+    return list(bbox_from_mask(mask))

@@ -21,7 +21,7 @@ import numpy as np
 
 from augment.human.body import BodyModel, load_body_model
 from augment.human.motion import MOTION_PARTS, sample_motion
-from augment.human.placement import CarCollider, Placement, PlacementConfig, place_body
+from augment.human.placement import CarCollider, CarSolid, Placement, PlacementConfig, place_body
 from augment.human.render import keypoint_labels, mask_bbox, render_human
 from augment.human.texture import sample_texture
 from augment.parts import PartAnnotation
@@ -90,24 +90,41 @@ class HumanResult:
     timings: dict[str, float]
 
 
+_SOLIDS: "OrderedDict[tuple, CarSolid]" = OrderedDict()
 _COLLIDERS: "OrderedDict[tuple, CarCollider]" = OrderedDict()
 
 
-def car_collider(car: VehicleInScene, part: str, max_cached: int = 32) -> CarCollider:
-    """The collider of ``car`` with ``part`` movable, cached per (model, part) (building one takes ~0.5 s)."""
+def _model_key(car: VehicleInScene) -> tuple:
     # Procedural models of different worlds can share name and topology: key on the geometry too.
     v = np.ascontiguousarray(car.vertices[:: max(1, len(car.vertices) // 64)], dtype=np.float64)
-    key = (car.name, len(car.vertices), len(car.faces), hash(v.tobytes()), part)
-    if key in _COLLIDERS:
-        _COLLIDERS.move_to_end(key)
-        return _COLLIDERS[key]
-    p = car.parts.parts[part]
-    col = CarCollider(car.vertices, car.faces, p.faces, p.hinge.origin, p.hinge.direction,
-                      opening_depth=0.0 if part.startswith("door") else 0.35)
-    _COLLIDERS[key] = col
-    while len(_COLLIDERS) > max_cached:
-        _COLLIDERS.popitem(last=False)
-    return col
+    return car.name, len(car.vertices), len(car.faces), hash(v.tobytes())
+
+
+def _cached(cache: OrderedDict, key: tuple, build, max_cached: int):
+    if key in cache:
+        cache.move_to_end(key)
+        return cache[key]
+    value = cache[key] = build()
+    while len(cache) > max_cached:
+        cache.popitem(last=False)
+    return value
+
+
+def car_solid(car: VehicleInScene, max_cached: int = 96) -> CarSolid:
+    """The voxelised solid of ``car``'s model, cached per model (~150 ms to build, ~1.5 MB each; 96 hold
+    every ApolloCar3D model), shared by the colliders of its parts."""
+    return _cached(_SOLIDS, _model_key(car), lambda: CarSolid(car.vertices, car.faces), max_cached)
+
+
+def car_collider(car: VehicleInScene, part: str, max_cached: int = 32) -> CarCollider:
+    """The collider of ``car`` with ``part`` movable, cached per (model, part); a miss builds only the
+    part's samples and free space on the model's cached :func:`car_solid`."""
+    def build():
+        p = car.parts.parts[part]
+        return CarCollider(car.vertices, car.faces, p.faces, p.hinge.origin, p.hinge.direction,
+                           opening_depth=0.0 if part.startswith("door") else 0.35, solid=car_solid(car))
+
+    return _cached(_COLLIDERS, _model_key(car) + (part,), build, max_cached)
 
 
 def motions_for(part: str) -> list[str]:
@@ -118,7 +135,7 @@ def motions_for(part: str) -> list[str]:
 def add_human(image: np.ndarray, depth: np.ndarray, K: np.ndarray, car: VehicleInScene, part: str, angle: float,
               env: EnvMap | None, rng: np.random.Generator, config: HumanConfig | None = None,
               motion: str | None = None, car_mask: np.ndarray | None = None,
-              body: BodyModel | None = None) -> HumanResult:
+              body: BodyModel | None = None, inplace: bool = False) -> HumanResult:
     """Add a person interacting with ``car``'s opened ``part`` (opened by ``angle`` radians).
 
     Args:
@@ -129,6 +146,8 @@ def add_human(image: np.ndarray, depth: np.ndarray, K: np.ndarray, car: VehicleI
         rng: the only randomness; the same seed gives the same sample.
         motion: interaction label (``get_in`` ...); None draws one that fits ``part``.
         car_mask: (H, W) bool visible mask of this car, updated where the person hides it.
+        inplace: draw the person into ``image`` and ``depth`` themselves (the result's ``image`` and
+            ``depth`` are these arrays), for callers that own them; otherwise they are left unchanged.
     Raises:
         augment.human.placement.PlacementError: no placement passed the reach and collision tests.
     """
@@ -165,11 +184,13 @@ def add_human(image: np.ndarray, depth: np.ndarray, K: np.ndarray, car: VehicleI
     up_cam /= np.linalg.norm(up_cam)
     ground_point = t + R @ (placement.ground * np.asarray(car.parts.frame["up"], dtype=np.float64))
     ground_cam = (up_cam, float(up_cam @ ground_point))
+    tk = time.perf_counter()
+    kp = keypoint_labels(placement.body.keypoints @ R.T + t, K, depth)  # against the scene without the person
+    tk = time.perf_counter() - tk
     rendered = render_human(image, depth, K, verts_cam, body.faces, body.uv, body.face_uv, texture, ground_cam,
-                            env, luggage, cfg.shadow_strength, timings)
+                            env, luggage, cfg.shadow_strength, timings, inplace=inplace)
 
     t3 = time.perf_counter()
-    kp = keypoint_labels(placement.body.keypoints @ R.T + t, K, depth)
     new_car_mask = None
     if car_mask is not None:
         new_car_mask = car_mask & ~(rendered.person_mask | rendered.object_mask)
@@ -178,7 +199,7 @@ def add_human(image: np.ndarray, depth: np.ndarray, K: np.ndarray, car: VehicleI
         object_mask=rendered.object_mask, bbox=mask_bbox(rendered.person_mask), keypoints=kp,
         interaction={"vehicle": car.annotation_id, "part": part, "label": motion}, car_mask=new_car_mask,
         placement=placement, vertices_cam=verts_cam, timings=timings)
-    timings["labels"] = (time.perf_counter() - t3) * 1e3
+    timings["labels"] = (time.perf_counter() - t3 + tk) * 1e3
     timings["total"] = (time.perf_counter() - t0) * 1e3
     return result
 
@@ -264,15 +285,13 @@ def add_people(image: np.ndarray, state, K: np.ndarray, cars: list, candidates: 
         vehicle = VehicleInScene(car.model or f"car{i}", np.asarray(car.vertices, dtype=np.float64),
                                  np.asarray(car.faces, dtype=np.int64), R, t, car.parts, annotation_id=i)
         try:
-            res = add_human(image, state.depth, K, vehicle, part, angle, env, rng, cfg, body=body)
+            res = add_human(image, state.depth, K, vehicle, part, angle, env, rng, cfg, body=body,
+                            inplace=True)  # the person, the case and the contact shadow; their depth
         except PlacementError:
             if stats is not None:
                 stats["people_failed"] += 1
             continue
-        drawn = res.person_mask | res.object_mask
-        image[:] = res.image  # the person, the case and the contact shadow
-        state.depth[drawn] = res.depth[drawn]
-        state.mesh_id[drawn] = -1
+        state.mesh_id[res.person_mask | res.object_mask] = -1
         people.append(PersonLabel(car_index=i, part=part, label=res.interaction["label"], mask=res.person_mask,
                                   object_mask=res.object_mask, bbox=res.bbox,
                                   keypoints=res.keypoints.astype(np.float32), area=int(res.person_mask.sum())))

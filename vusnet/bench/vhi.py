@@ -3,8 +3,9 @@
 Scenes: a real ApolloCar3D model (``../shared/apollocar3d``; else a box-shaped stand-in car) posed with
 a real pose, one part opened, rasterised with :mod:`augment.raster` and shaded under an environment map;
 then :func:`augment.human.synth.add_human` adds a person. Timed: the whole ``add_human`` call (pose,
-texture, rendering, labels) per human, after one warm-up; the colliders of the car are built once per
-(model, part) and cached, as in the DataLoader workers, and are not timed.
+texture, rendering, labels) per human, after one warm-up, drawing into a fresh copy of the scene made
+outside the timed region (``inplace=True``, as the VUS edit's ``add_people`` does); the colliders of the car
+are built once per (model, part) and cached, as in the DataLoader workers, and are not timed.
 
 Options: ``repeat=N`` humans per part (default 10), ``out=FILE`` JSON (``ms_per_human.median`` and
 per-stage medians), ``preview=FILE`` a PNG of a few humans, ``seed=S``.
@@ -111,9 +112,11 @@ def main(argv: list[str]) -> dict:
         add_human(image, depth, K, car, part, angle, env, np.random.default_rng(999), cfg, car_mask=car_mask,
                   body=body)  # warm-up: numba, collider build
         for i in range(opts["repeat"]):
+            img_i, depth_i = image.copy(), depth.copy()
             t0 = time.perf_counter()
             try:
-                res = add_human(image, depth, K, car, part, angle, env, rng, cfg, car_mask=car_mask, body=body)
+                res = add_human(img_i, depth_i, K, car, part, angle, env, rng, cfg, car_mask=car_mask, body=body,
+                                inplace=True)
             except PlacementError:  # counted, and its time goes into the failures' figure
                 failures.append((time.perf_counter() - t0) * 1e3)
                 continue
