@@ -3,6 +3,8 @@ determinism, compositing and the awkward cases (truncated, occluded, behind the 
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -147,7 +149,9 @@ def test_awkward_cars_do_not_crash(warp):
     # the sampler skips them with counted reasons
     res = edit_scene(scene, np.random.default_rng(0), EditConfig(p_edit=1.0))
     assert res.stats["behind_camera"] == 1
-    assert res.stats["truncated"] >= 2  # left border, crossing the camera plane
+    # crossing the camera plane: truncated; the left-border car is also mostly hidden by that one, and
+    # the occlusion check comes first
+    assert res.stats["truncated"] >= 1 and res.stats["truncated"] + res.stats["occluded"] >= 2
     assert res.stats["too_small"] == 1
 
 
@@ -276,3 +280,14 @@ def test_pixel_thresholds_scale_with_the_image_width():
     edits, reasons = plan_edits(scene, stats, EditConfig(p_edit=1.0, min_area=1500, pixels_at_width=2 * width),
                                 np.random.default_rng(0))
     assert reasons["edited"] == 1 and edits[0].motions
+
+
+def test_occluded_car_is_skipped_by_its_visible_fraction():
+    # The second car stands right behind the first: most of it is hidden.
+    scene = make_scene([pose_front_left(heading=2.0, z=8.0), pose_front_left(heading=2.0, z=10.0)])
+    loose = EditConfig(p_edit=1.0, min_area=50, min_visible_fraction=0.0, max_truncation=1.0)
+    res = edit_scene(scene, np.random.default_rng(0), loose)
+    assert res.stats["occluded"] == 0 and res.stats["edited"] == 2
+    res = edit_scene(scene, np.random.default_rng(0), replace(loose, min_visible_fraction=0.6))
+    assert res.stats["occluded"] == 1 and res.stats["edited"] == 1
+    assert [e.car_index for e in res.edits] == [0]

@@ -37,7 +37,7 @@ from augment.edit.movable import render_opened, warp_forward_knn, warp_inverse
 from augment.edit.sampler import CarEdit, CarStats, EditConfig, plan_edits
 from augment.edit.scene import (PART_INDEX, RasterPool, Scene, model_data, posed_vertices, projected_crop,
                                 render_scene)
-from augment.raster import DEFAULT_NEAR, Raster
+from augment.raster import DEFAULT_NEAR, Raster, rasterize
 from augment.vocab import PART_NAMES, PART_OPEN_STATE
 
 STAGES = ("render", "warp", "fill", "invisible", "lights", "human", "labels")
@@ -74,8 +74,23 @@ def _tick(timings: dict, stage: str, t0: float) -> float:
     return t
 
 
-def car_stats(scene: Scene, state: Raster) -> list[CarStats]:
-    """Visibility, truncation and visible part pixels of every car, from the full-scene raster."""
+def _own_pixels(car, K: np.ndarray, height: int, width: int) -> int:
+    """Pixels the car covers when rendered alone (inside the image), in its projected window."""
+    P = posed_vertices(car)
+    crop = projected_crop(P, K, height, width)
+    if crop.empty():
+        return 0
+    r = rasterize(P, model_data(car).faces, crop.shift_K(K), crop.height, crop.width)
+    return int((r.face_id >= 0).sum())
+
+
+def car_stats(scene: Scene, state: Raster, own_pixels_min: float | None = None) -> list[CarStats]:
+    """Visibility, truncation and visible part pixels of every car, from the full-scene raster.
+
+    ``own_pixels_min``: cars in front of the camera with at least this many visible pixels are also
+    rendered alone, for ``CarStats.own_pixels`` (the occlusion filter ``min_visible_fraction``); the others
+    keep ``own_pixels = 0`` (unknown). None: no car is.
+    """
     H, W = scene.size
     own = state.mesh_id.ravel()
     sel = np.flatnonzero(own >= 0)
@@ -109,8 +124,12 @@ def car_stats(scene: Scene, state: Raster) -> list[CarStats]:
         if scene.ignore_mask is not None and counts[i]:
             pix = sel[order[starts[i]:starts[i + 1]]]
             ign = float(scene.ignore_mask.ravel()[pix].mean())
-        out.append(CarStats(visible_pixels=int(counts[i]), own_pixels=0, truncation=trunc, behind_camera=behind,
-                            part_pixels=part_pixels, ignore_fraction=ign))
+        own_px = 0
+        if (own_pixels_min is not None and car.parts is not None and trunc < 1.0
+                and counts[i] >= own_pixels_min):
+            own_px = _own_pixels(car, scene.K, H, W)
+        out.append(CarStats(visible_pixels=int(counts[i]), own_pixels=own_px, truncation=trunc,
+                            behind_camera=behind, part_pixels=part_pixels, ignore_fraction=ign))
     return out
 
 
@@ -257,7 +276,8 @@ def edit_scene(scene: Scene, rng: np.random.Generator, config: EditConfig | None
     t = _tick(timings, "render", t)
     stats_t = time.perf_counter()
     if edits is None:
-        edits, reasons = plan_edits(scene, car_stats(scene, state), config, rng)
+        own_min = config.min_area * config.pixel_scale(scene.size[1]) if config.min_visible_fraction > 0 else None
+        edits, reasons = plan_edits(scene, car_stats(scene, state, own_pixels_min=own_min), config, rng)
     else:
         reasons = Counter(edited=len(edits))
     timings["labels"] += (time.perf_counter() - stats_t) * 1e3

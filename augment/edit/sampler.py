@@ -71,6 +71,10 @@ class EditConfig:
     p_human: float = 0.0
     max_humans: int = 2
 
+    def pixel_scale(self, width: int) -> float:
+        """Factor from the pixel thresholds as configured to pixels of an image ``width`` wide."""
+        return (width / float(self.pixels_at_width)) ** 2 if self.pixels_at_width else 1.0
+
     def __post_init__(self):
         self.parts = tuple(self.parts)
         self.light_events = tuple(self.light_events)
@@ -167,7 +171,7 @@ def plan_edits(scene, stats: list[CarStats], config: EditConfig, rng: np.random.
     """
     reasons: Counter = Counter()
     if config.pixels_at_width:
-        a = (scene.size[1] / float(config.pixels_at_width)) ** 2
+        a = config.pixel_scale(scene.size[1])
         config = replace(config, pixels_at_width=None, min_area=config.min_area * a,
                          min_part_pixels=config.min_part_pixels * a, min_lamp_pixels=config.min_lamp_pixels * a)
     eligible = []
