@@ -25,14 +25,32 @@ log = logging.getLogger(__name__)
 
 
 def _worker_init(worker_id: int) -> None:
-    # Each worker is one process editing images: keep OpenCV and numba from oversubscribing the cores.
-    import cv2
-
-    cv2.setNumThreads(1)
+    # Each worker is one process editing images: one torch thread each (OpenCV: see WorkerLoader).
     torch.set_num_threads(1)
 
 
-class ResumableLoader(torch.utils.data.DataLoader):
+class WorkerLoader(torch.utils.data.DataLoader):
+    """A DataLoader whose worker processes run OpenCV single-threaded.
+
+    OpenCV's thread pool is not fork-safe: ``cv2.setNumThreads`` inside a forked worker hangs when the
+    parent had used the pool. So the parent switches OpenCV to one thread while the workers are forked
+    (they inherit it) and restores its own setting afterwards.
+    """
+
+    def _get_iterator(self):
+        if self.num_workers == 0:
+            return super()._get_iterator()
+        import cv2
+
+        threads = cv2.getNumThreads()
+        cv2.setNumThreads(1)
+        try:
+            return super()._get_iterator()
+        finally:
+            cv2.setNumThreads(threads)
+
+
+class ResumableLoader(WorkerLoader):
     """The training DataLoader over an :class:`EpochIndexSampler`, resumable mid-epoch.
 
     Lightning saves :meth:`state_dict` in each checkpoint and hands it to :meth:`load_state_dict` when a
@@ -103,7 +121,7 @@ class VUSDataModule(L.LightningDataModule):
         for split in splits.get(stage, ("train", "val", "test")):
             self.dataset(split)
 
-    def _loader(self, dataset, batch_size: int, sampler=None, cls=torch.utils.data.DataLoader, generator=None):
+    def _loader(self, dataset, batch_size: int, sampler=None, cls=WorkerLoader, generator=None):
         return cls(
             dataset, batch_size=batch_size, sampler=sampler, shuffle=False, num_workers=self.num_workers,
             collate_fn=collate, pin_memory=self.pin_memory, persistent_workers=self.persistent_workers,

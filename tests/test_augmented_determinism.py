@@ -42,7 +42,14 @@ def _same(a, b) -> bool:
     return len(a) == len(b)
 
 
+@pytest.mark.timeout(300)  # a worker that hangs on OpenCV's thread pool must fail, not stall the suite
 def test_same_seed_same_samples_whatever_the_workers(cache):
+    import cv2
+    import numpy as np
+
+    # Start OpenCV's thread pool in this process first: forked workers must not hang on it.
+    cv2.setNumThreads(2)
+    cv2.GaussianBlur(np.zeros((1500, 1500, 3), np.float32), (7, 7), 1.5)
     ref = _batches(cache, workers=0)
     assert any((t["labels"] == 2).any() for _, ts in ref for t in ts), "no edited car: the check would be empty"
     assert _same(ref, _batches(cache, workers=2))
