@@ -247,6 +247,7 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     F = np.asarray(faces)
     fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
     vn = np.zeros_like(V)
-    for k in range(3):
-        np.add.at(vn, F[:, k], fn)
+    for k in range(3):  # bincount per component: faster than np.add.at
+        for c in range(3):
+            vn[:, c] += np.bincount(F[:, k], weights=fn[:, c], minlength=len(V))
     return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)

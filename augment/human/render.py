@@ -21,7 +21,7 @@ import numpy as np
 
 from augment.camera import pixel_rays, project
 from augment.masks import bbox_from_mask
-from augment.raster import rasterize
+from augment.raster import rasterize, vertex_normals
 from augment.shading import EnvMap, linear_to_srgb, shade, srgb_to_linear
 
 _DEFAULT_ENV: EnvMap | None = None
@@ -33,17 +33,6 @@ def default_env() -> EnvMap:
     if _DEFAULT_ENV is None:
         _DEFAULT_ENV = EnvMap.sky(sun_direction=[0.35, -0.8, -0.45])
     return _DEFAULT_ENV
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(V, 3) area-weighted unit vertex normals."""
-    v = vertices[faces]
-    fn = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
-    n = np.zeros_like(vertices)
-    for k in range(3):
-        for c in range(3):
-            n[:, c] += np.bincount(faces[:, k], weights=fn[:, c], minlength=len(vertices))
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
 
 @dataclass
