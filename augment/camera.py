@@ -147,8 +147,9 @@ def pixel_rays(uv: np.ndarray, K: np.ndarray) -> np.ndarray:
     return h @ np.linalg.inv(np.asarray(K, dtype=np.float64)).T
 
 
-def backproject(uv: np.ndarray, depth: np.ndarray, K: np.ndarray, R_g: np.ndarray | None = None,
-                t_g: np.ndarray | None = None) -> np.ndarray:
+def backproject(
+    uv: np.ndarray, depth: np.ndarray, K: np.ndarray, R_g: np.ndarray | None = None, t_g: np.ndarray | None = None
+) -> np.ndarray:
     """Paper eq. 1: ``P = R_g^-1 (D(u) K^-1 u_dot - t_g)``.
 
     Args:
@@ -176,11 +177,13 @@ def axis_angle_rotation(direction: np.ndarray, angle: float) -> np.ndarray:
     x, y, z = d / n
     c, s = np.cos(angle), np.sin(angle)
     C = 1.0 - c
-    return np.array([
-        [c + x * x * C, x * y * C - z * s, x * z * C + y * s],
-        [y * x * C + z * s, c + y * y * C, y * z * C - x * s],
-        [z * x * C - y * s, z * y * C + x * s, c + z * z * C],
-    ])
+    return np.array(
+        [
+            [c + x * x * C, x * y * C - z * s, x * z * C + y * s],
+            [y * x * C + z * s, c + y * y * C, y * z * C - x * s],
+            [z * x * C - y * s, z * y * C + x * s, c + z * z * C],
+        ]
+    )
 
 
 def rotate_about_hinge(points: np.ndarray, origin: np.ndarray, direction: np.ndarray, angle: float) -> np.ndarray:
@@ -199,8 +202,16 @@ def rotate_about_hinge(points: np.ndarray, origin: np.ndarray, direction: np.nda
     return (np.asarray(points, dtype=np.float64) - o) @ R_o.T + o
 
 
-def move_pixels(uv: np.ndarray, depth: np.ndarray, K: np.ndarray, R_g: np.ndarray, t_g: np.ndarray,
-                hinge_origin: np.ndarray, hinge_direction: np.ndarray, angle: float) -> tuple[np.ndarray, np.ndarray]:
+def move_pixels(
+    uv: np.ndarray,
+    depth: np.ndarray,
+    K: np.ndarray,
+    R_g: np.ndarray,
+    t_g: np.ndarray,
+    hinge_origin: np.ndarray,
+    hinge_direction: np.ndarray,
+    angle: float,
+) -> tuple[np.ndarray, np.ndarray]:
     """Paper eqs. 1-2: where the pixels of a part land when the part turns about its hinge.
 
     ``u' = pi(K (R_g (R_o (P - t_o) + t_o) + t_g))`` with ``P`` from eq. 1. The paper floors ``u'``;

@@ -80,13 +80,19 @@ class PartAnnotation:
             p = self.parts[name]
             d: dict = {"kind": p.kind, "faces": [int(i) for i in p.faces]}
             if p.hinge is not None:
-                d["hinge"] = {"origin": [float(x) for x in p.hinge.origin],
-                              "direction": [float(x) for x in p.hinge.direction]}
+                d["hinge"] = {
+                    "origin": [float(x) for x in p.hinge.origin],
+                    "direction": [float(x) for x in p.hinge.direction],
+                }
             if p.angle_range_deg is not None:
                 d["angle_range_deg"] = [float(x) for x in p.angle_range_deg]
             parts[name] = d
-        return {"format": FORMAT, "model": self.model,
-                "frame": {k: [float(x) for x in v] for k, v in self.frame.items()}, "parts": parts}
+        return {
+            "format": FORMAT,
+            "model": self.model,
+            "frame": {k: [float(x) for x in v] for k, v in self.frame.items()},
+            "parts": parts,
+        }
 
 
 def _vec3(value, where: str) -> np.ndarray:
@@ -140,7 +146,8 @@ def parse_parts(data: dict, source: str = "<dict>", num_faces: int | None = None
             raise PartAnnotationError(f"{where}.faces: empty (omit the part instead)")
         if faces.min() < 0 or (num_faces is not None and faces.max() >= num_faces):
             raise PartAnnotationError(
-                f"{where}.faces: index out of range [0, {num_faces}): min {faces.min()}, max {faces.max()}")
+                f"{where}.faces: index out of range [0, {num_faces}): min {faces.min()}, max {faces.max()}"
+            )
         faces = np.unique(faces)
         for fi in faces:
             other = owner.get(int(fi))
@@ -192,8 +199,9 @@ def save_parts(annotation: PartAnnotation, path: str | Path) -> None:
 OVERRIDE_FORMAT = "vusnet-parts-override/1"
 
 
-def apply_override(annotation: PartAnnotation, data: dict, source: str = "<override>",
-                   num_faces: int | None = None) -> PartAnnotation:
+def apply_override(
+    annotation: PartAnnotation, data: dict, source: str = "<override>", num_faces: int | None = None
+) -> PartAnnotation:
     """Apply a person's corrections to an annotation; returns a new, validated annotation.
 
     Override document (``<model>.override.json``)::

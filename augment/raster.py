@@ -180,9 +180,18 @@ def _raster_kernel(verts, faces, kmat, kinv, near, depth, face_id, bary, backfac
 _EMPTY_MASK = np.zeros(0, dtype=np.bool_)
 
 
-def rasterize(vertices_cam: np.ndarray, faces: np.ndarray, K: np.ndarray, height: int, width: int, *,
-              out: Raster | None = None, mesh_id: int = 0, near: float = DEFAULT_NEAR,
-              face_mask: np.ndarray | None = None) -> Raster:
+def rasterize(
+    vertices_cam: np.ndarray,
+    faces: np.ndarray,
+    K: np.ndarray,
+    height: int,
+    width: int,
+    *,
+    out: Raster | None = None,
+    mesh_id: int = 0,
+    near: float = DEFAULT_NEAR,
+    face_mask: np.ndarray | None = None,
+) -> Raster:
     """Rasterise a triangle mesh given in the camera frame.
 
     Args:
@@ -213,8 +222,20 @@ def rasterize(vertices_cam: np.ndarray, faces: np.ndarray, K: np.ndarray, height
     mask = _EMPTY_MASK if face_mask is None else np.ascontiguousarray(face_mask, dtype=np.bool_)
     if face_mask is not None and mask.shape[0] != tri.shape[0]:
         raise ValueError(f"face_mask must have {tri.shape[0]} entries, got {mask.shape[0]}")
-    _raster_kernel(verts, tri, K, np.linalg.inv(K), float(near), raster.depth, raster.face_id, raster.bary,
-                   raster.backface, raster.mesh_id, int(mesh_id), mask)
+    _raster_kernel(
+        verts,
+        tri,
+        K,
+        np.linalg.inv(K),
+        float(near),
+        raster.depth,
+        raster.face_id,
+        raster.bary,
+        raster.backface,
+        raster.mesh_id,
+        int(mesh_id),
+        mask,
+    )
     return raster
 
 
@@ -234,7 +255,7 @@ def interpolate(raster: Raster, attributes: np.ndarray, faces: np.ndarray, mesh_
     b = raster.bary[mask].astype(np.float64)
     tri = np.asarray(faces)[fid]
     A = np.asarray(attributes, dtype=np.float64)
-    return (A[tri[:, 0]] * b[:, 0:1] + A[tri[:, 1]] * b[:, 1:2] + A[tri[:, 2]] * b[:, 2:3])
+    return A[tri[:, 0]] * b[:, 0:1] + A[tri[:, 1]] * b[:, 1:2] + A[tri[:, 2]] * b[:, 2:3]
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:

@@ -74,12 +74,20 @@ def _sh_basis(d: np.ndarray) -> np.ndarray:
     """(N, 9) real SH basis Y_00, Y_1-1, Y_10, Y_11, Y_2-2, Y_2-1, Y_20, Y_21, Y_22 in the map's
     up-aligned frame (x, y_up, z) with y_up = -y."""
     x, y, z = d[:, 0], -d[:, 1], d[:, 2]
-    return np.stack([
-        np.full_like(x, 0.282095),
-        0.488603 * y, 0.488603 * z, 0.488603 * x,
-        1.092548 * x * y, 1.092548 * y * z, 0.315392 * (3 * z * z - 1), 1.092548 * x * z,
-        0.546274 * (x * x - y * y),
-    ], axis=1)
+    return np.stack(
+        [
+            np.full_like(x, 0.282095),
+            0.488603 * y,
+            0.488603 * z,
+            0.488603 * x,
+            1.092548 * x * y,
+            1.092548 * y * z,
+            0.315392 * (3 * z * z - 1),
+            1.092548 * x * z,
+            0.546274 * (x * x - y * y),
+        ],
+        axis=1,
+    )
 
 
 def _sample_bilinear(image: np.ndarray, col: np.ndarray, row: np.ndarray) -> np.ndarray:
@@ -133,11 +141,12 @@ class EnvMap:
         pad = int(np.ceil(3 * sigma_px))
         padded = np.concatenate([img[:, -pad:], img, img[:, :pad]], axis=1) if pad else img
         blurred = cv2.GaussianBlur(padded, (0, 0), sigmaX=max(sigma_px, 1e-3), borderType=cv2.BORDER_REPLICATE)
-        self.blurred = np.ascontiguousarray(blurred[:, pad:pad + W] if pad else blurred, dtype=np.float32)
+        self.blurred = np.ascontiguousarray(blurred[:, pad : pad + W] if pad else blurred, dtype=np.float32)
 
     @classmethod
-    def from_latlong(cls, image: np.ndarray, sun_direction=None, sun_irradiance=None,
-                     blur_sigma_deg: float = 20.0) -> "EnvMap":
+    def from_latlong(
+        cls, image: np.ndarray, sun_direction=None, sun_irradiance=None, blur_sigma_deg: float = 20.0
+    ) -> "EnvMap":
         """From a lat-long array (uint8 sRGB or float linear). Without ``sun_direction`` the sun is the
         brightest pixel's direction and ``sun_irradiance`` defaults to 2x the map's mean radiance."""
         img = np.asarray(image)
@@ -151,9 +160,17 @@ class EnvMap:
         return cls(lin, sun_direction, sun_irradiance, blur_sigma_deg)
 
     @classmethod
-    def sky(cls, sun_direction, rng: np.random.Generator | None = None, height: int = 32,
-            zenith=(0.25, 0.45, 0.9), horizon=(0.75, 0.82, 0.92), ground=(0.25, 0.24, 0.22),
-            sun_irradiance=(2.6, 2.45, 2.2), jitter: float = 0.15) -> "EnvMap":
+    def sky(
+        cls,
+        sun_direction,
+        rng: np.random.Generator | None = None,
+        height: int = 32,
+        zenith=(0.25, 0.45, 0.9),
+        horizon=(0.75, 0.82, 0.92),
+        ground=(0.25, 0.24, 0.22),
+        sun_irradiance=(2.6, 2.45, 2.2),
+        jitter: float = 0.15,
+    ) -> "EnvMap":
         """A procedural clear sky: zenith-to-horizon gradient above, a flat ground colour below, a glow
         around the sun. ``rng`` jitters the colours by up to ``jitter`` (relative), deterministically."""
         zen, hor, gnd = (np.asarray(c, dtype=np.float64) for c in (zenith, horizon, ground))
@@ -178,11 +195,13 @@ class EnvMap:
         n = _normalize(normals)
         x, y, z = n[:, 0], -n[:, 1], n[:, 2]
         L = self.sh
-        e = (_C4 * L[0]
-             + 2 * _C2 * (L[3] * x[:, None] + L[1] * y[:, None] + L[2] * z[:, None])
-             + _C5 * L[6] * (3 * z * z - 1)[:, None]  # _C3 z^2 - _C5 with _C3 = 3 _C5
-             + 2 * _C1 * (L[4] * (x * y)[:, None] + L[7] * (x * z)[:, None] + L[5] * (y * z)[:, None])
-             + _C1 * L[8] * (x * x - y * y)[:, None])
+        e = (
+            _C4 * L[0]
+            + 2 * _C2 * (L[3] * x[:, None] + L[1] * y[:, None] + L[2] * z[:, None])
+            + _C5 * L[6] * (3 * z * z - 1)[:, None]  # _C3 z^2 - _C5 with _C3 = 3 _C5
+            + 2 * _C1 * (L[4] * (x * y)[:, None] + L[7] * (x * z)[:, None] + L[5] * (y * z)[:, None])
+            + _C1 * L[8] * (x * x - y * y)[:, None]
+        )
         return np.maximum(e, 0.0)
 
     def radiance(self, directions: np.ndarray, roughness: np.ndarray | float = 0.0) -> np.ndarray:
@@ -206,8 +225,17 @@ def _per_point(value, n: int, channels: int) -> np.ndarray:
     return a.reshape(n, channels) if channels > 1 else a.reshape(n)
 
 
-def shade(normals: np.ndarray, view_dirs: np.ndarray, albedo, env: EnvMap, specular=0.04, roughness=0.5,
-          sun_visibility=1.0, emission=0.0, ambient_occlusion=1.0) -> np.ndarray:
+def shade(
+    normals: np.ndarray,
+    view_dirs: np.ndarray,
+    albedo,
+    env: EnvMap,
+    specular=0.04,
+    roughness=0.5,
+    sun_visibility=1.0,
+    emission=0.0,
+    ambient_occlusion=1.0,
+) -> np.ndarray:
     """Shade N surface points: Lambert diffuse + GGX specular (sun) + Fresnel-weighted glossy map reflection.
 
     ``L_out = albedo * (ao * E_sky(n) + vis * E_sun * max(n.l, 0)) / pi
@@ -251,7 +279,7 @@ def shade(normals: np.ndarray, view_dirs: np.ndarray, albedo, env: EnvMap, specu
     h = _normalize(l + v)
     ndh = np.clip(np.sum(n * h, axis=1), 0.0, 1.0)
     vdh = np.clip(np.sum(v * h, axis=1), 0.0, 1.0)
-    a2 = (rough ** 2) ** 2
+    a2 = (rough**2) ** 2
     D = a2 / (np.pi * (ndh * ndh * (a2 - 1) + 1) ** 2)
     F_sun = f0 + (1 - f0) * (1 - vdh) ** 5
     k = (rough + 1) ** 2 / 8

@@ -82,7 +82,8 @@ def _check_mesh(path: Path, vertices, faces, one_based: bool) -> tuple[np.ndarra
         base = 1 if one_based else 0
         raise ApolloDataError(
             f"{path}: field 'faces' has index out of range: expected {base}..{v.shape[0] - 1 + base} "
-            f"({'1' if one_based else '0'}-based, {v.shape[0]} vertices), got {lo + base}..{hi + base}")
+            f"({'1' if one_based else '0'}-based, {v.shape[0]} vertices), got {lo + base}..{hi + base}"
+        )
     return v, f
 
 
@@ -130,9 +131,11 @@ def save_car_model(model: CarModel, path: str | Path) -> None:
     """Write a model in ApolloCar3D JSON format (1-based faces)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    doc = {"car_type": model.car_type,
-           "vertices": np.round(model.vertices, 6).tolist(),
-           "faces": (np.asarray(model.faces) + 1).tolist()}
+    doc = {
+        "car_type": model.car_type,
+        "vertices": np.round(model.vertices, 6).tolist(),
+        "faces": (np.asarray(model.faces) + 1).tolist(),
+    }
     path.write_text(json.dumps(doc, separators=(",", ":")))
 
 
@@ -173,9 +176,14 @@ def parse_car_poses(data, source: str) -> list[CarPose]:
             raise ApolloDataError(f"{where}: field 'pose' contains NaN or inf: {pose.tolist()}")
         area = entry.get("area")
         vis = entry.get("visible_rate")
-        cars.append(CarPose(car_id=car_id, pose=pose,
-                            area=None if area is None else float(area),
-                            visible_rate=None if vis is None else float(vis)))
+        cars.append(
+            CarPose(
+                car_id=car_id,
+                pose=pose,
+                area=None if area is None else float(area),
+                visible_rate=None if vis is None else float(vis),
+            )
+        )
     return cars
 
 
@@ -300,7 +308,8 @@ class _ModelStore:
                 where = f"model {name!r}" if name else "no name in the id table"
                 raise ApolloDataError(
                     f"{self.root}: no car model for car_id {car_id} ({where}; looked in "
-                    f"{', '.join(str(d) for d in self.dirs) or 'car_models_json/, car_models/'})")
+                    f"{', '.join(str(d) for d in self.dirs) or 'car_models_json/, car_models/'})"
+                )
             self._cache[car_id] = load_car_model(p)
         return self._cache[car_id]
 
@@ -355,8 +364,9 @@ class ApolloCar3DTree:
             if sample is not None:
                 self.samples.append(sample)
         if self.skipped:
-            log.warning("%s [%s]: skipped %d images: %s", self.root, split, sum(self.skipped.values()),
-                        dict(self.skipped))
+            log.warning(
+                "%s [%s]: skipped %d images: %s", self.root, split, sum(self.skipped.values()), dict(self.skipped)
+            )
 
     def _find_data_dir(self, subdir: str | None) -> Path:
         if subdir:
@@ -392,7 +402,8 @@ class ApolloCar3DTree:
                 ids = [Path(line.strip()).stem for line in p.read_text().splitlines() if line.strip()]
                 return ids
         raise ApolloDataError(
-            f"{self.data_dir / 'split'}: no split list for {split!r} (expected one of {', '.join(names[split])})")
+            f"{self.data_dir / 'split'}: no split list for {split!r} (expected one of {', '.join(names[split])})"
+        )
 
     def _skip(self, reason: str, message: str) -> None:
         if self.strict:
@@ -420,9 +431,15 @@ class ApolloCar3DTree:
                 return None
         ignore = self.data_dir / "ignore_mask" / f"{image_id}.jpg"
         kp = self.data_dir / "keypoints" / image_id
-        return ApolloSample(image_id=image_id, image_path=image_path, cars=cars, K=self.K.copy(),
-                            K_size=self.K_size, ignore_mask_path=ignore if ignore.is_file() else None,
-                            keypoint_dir=kp if kp.is_dir() else None)
+        return ApolloSample(
+            image_id=image_id,
+            image_path=image_path,
+            cars=cars,
+            K=self.K.copy(),
+            K_size=self.K_size,
+            ignore_mask_path=ignore if ignore.is_file() else None,
+            keypoint_dir=kp if kp.is_dir() else None,
+        )
 
     def __len__(self) -> int:
         return len(self.samples)
@@ -480,7 +497,7 @@ def parse_prediction_string(text: str, source: str) -> list[CarPose]:
     cars = []
     for g in range(0, len(tokens), 7):
         try:
-            vals = [float(t) for t in tokens[g:g + 7]]
+            vals = [float(t) for t in tokens[g : g + 7]]
         except ValueError:
             raise ApolloDataError(f"{source}: non-numeric PredictionString group {tokens[g:g + 7]}") from None
         if not all(math.isfinite(v) for v in vals):
@@ -546,14 +563,33 @@ class KagglePKUTree(ApolloCar3DTree):
                 self._skip("missing_model", f"{csv_path}: ImageId {image_id}: model ids {bad} have no car model")
                 continue
             ignore = self.root / "train_masks" / f"{image_id}.jpg"
-            self.samples.append(ApolloSample(image_id=image_id, image_path=image_path, cars=cars, K=self.K.copy(),
-                                             ignore_mask_path=ignore if ignore.is_file() else None))
+            self.samples.append(
+                ApolloSample(
+                    image_id=image_id,
+                    image_path=image_path,
+                    cars=cars,
+                    K=self.K.copy(),
+                    ignore_mask_path=ignore if ignore.is_file() else None,
+                )
+            )
         if self.skipped:
             log.warning("%s: skipped %d rows: %s", csv_path, sum(self.skipped.values()), dict(self.skipped))
 
 
 __all__ = [
-    "APOLLO_CAMERA_5", "APOLLO_CAMERA_6", "APOLLO_IMAGE_SIZE", "ApolloCar3DTree", "ApolloDataError",
-    "ApolloSample", "CarModel", "CarPose", "KagglePKUTree", "load_car_model", "load_car_poses",
-    "read_image", "read_keypoints", "save_car_model", "save_car_poses",
+    "APOLLO_CAMERA_5",
+    "APOLLO_CAMERA_6",
+    "APOLLO_IMAGE_SIZE",
+    "ApolloCar3DTree",
+    "ApolloDataError",
+    "ApolloSample",
+    "CarModel",
+    "CarPose",
+    "KagglePKUTree",
+    "load_car_model",
+    "load_car_poses",
+    "read_image",
+    "read_keypoints",
+    "save_car_model",
+    "save_car_poses",
 ]

@@ -46,8 +46,14 @@ class ApolloSceneSource:
         max_images: use only the first N images (training-set size ablations).
     """
 
-    def __init__(self, root: str | Path, split: str = "train", parts_dir: str | Path | None = None,
-                 size: tuple[int, int] | list[int] | None = None, max_images: int | None = None):
+    def __init__(
+        self,
+        root: str | Path,
+        split: str = "train",
+        parts_dir: str | Path | None = None,
+        size: tuple[int, int] | list[int] | None = None,
+        max_images: int | None = None,
+    ):
         self.tree = ApolloCar3DTree(root, split)
         self.parts_dir = Path(parts_dir) if parts_dir else Path(root) / "parts"
         self.size = None if size is None else (int(size[0]), int(size[1]))
@@ -69,15 +75,19 @@ class ApolloSceneSource:
             self._parts[car_id] = None
             if not path.is_file():
                 self.missing_parts.add(model.name)
-                log.warning("%s: no part annotation for model %s: its cars are labelled, never edited",
-                            self.parts_dir, model.name)
+                log.warning(
+                    "%s: no part annotation for model %s: its cars are labelled, never edited",
+                    self.parts_dir,
+                    model.name,
+                )
             else:
                 try:
                     self._parts[car_id] = load_parts(path, num_faces=len(model.faces))
                 except PartAnnotationError as e:
                     self.missing_parts.add(model.name)
-                    log.warning("%s: unusable part annotation (%s): cars of %s are labelled, never edited",
-                                path, e, model.name)
+                    log.warning(
+                        "%s: unusable part annotation (%s): cars of %s are labelled, never edited", path, e, model.name
+                    )
         return self._parts[car_id]
 
     def describe(self, index: int) -> str:
@@ -99,10 +109,18 @@ class ApolloSceneSource:
         cars = []
         for c in s.cars:
             m = self.tree.model(c.car_id)
-            cars.append(SceneCar(vertices=m.vertices, faces=m.faces, pose=c.pose, parts=self.parts(c.car_id),
-                                 model=m.name, car_id=c.car_id,
-                                 visible_rate=1.0 if c.visible_rate is None else c.visible_rate,
-                                 area=0.0 if c.area is None else c.area))
+            cars.append(
+                SceneCar(
+                    vertices=m.vertices,
+                    faces=m.faces,
+                    pose=c.pose,
+                    parts=self.parts(c.car_id),
+                    model=m.name,
+                    car_id=c.car_id,
+                    visible_rate=1.0 if c.visible_rate is None else c.visible_rate,
+                    area=0.0 if c.area is None else c.area,
+                )
+            )
         return Scene(image=image, K=K, cars=cars, ignore_mask=ignore, image_id=s.image_id)
 
 
@@ -121,9 +139,15 @@ class AugmentedDataset(torch.utils.data.Dataset):
         keep_categories: categories kept in the targets (default car, car_uncommon).
     """
 
-    def __init__(self, source, edit: dict | EditConfig | None = None, seed: int = 0,
-                 transform: TrainTransform | None = None, keep_categories=(CATEGORY_CAR, CATEGORY_CAR_UNCOMMON),
-                 max_retries: int = 8):
+    def __init__(
+        self,
+        source,
+        edit: dict | EditConfig | None = None,
+        seed: int = 0,
+        transform: TrainTransform | None = None,
+        keep_categories=(CATEGORY_CAR, CATEGORY_CAR_UNCOMMON),
+        max_retries: int = 8,
+    ):
         self.source = source
         if isinstance(edit, EditConfig) or edit is None:
             self.edit = edit
@@ -153,25 +177,46 @@ class AugmentedDataset(torch.utils.data.Dataset):
             if lab.ignore or lab.area == 0:
                 continue
             position[lab.car_index] = len(instances)
-            instances.append(Instance(
-                category_id=int(lab.category), mask=lab.mask,
-                part_mask=lab.part_mask if lab.part_mask is not None and lab.part_mask.any() else None,
-                states=np.asarray(lab.states, dtype=np.uint8),
-                extra={"car_id": int(lab.car_id), "pose": [float(v) for v in np.asarray(lab.pose).reshape(-1)]
-                       if lab.pose is not None else None}))
+            instances.append(
+                Instance(
+                    category_id=int(lab.category),
+                    mask=lab.mask,
+                    part_mask=lab.part_mask if lab.part_mask is not None and lab.part_mask.any() else None,
+                    states=np.asarray(lab.states, dtype=np.uint8),
+                    extra={
+                        "car_id": int(lab.car_id),
+                        "pose": [float(v) for v in np.asarray(lab.pose).reshape(-1)] if lab.pose is not None else None,
+                    },
+                )
+            )
         # VHI people (EditConfig.p_human): category person with COCO keypoints and the interaction,
         # naming its car by position in the sample (write_vus_coco turns it into an annotation id).
         # keep_categories drops them from the detection targets unless asked for.
         for person in result.people:
             if person.area == 0 or person.car_index not in position:  # nothing seen of it, or of its car
                 continue
-            instances.append(Instance(
-                category_id=CATEGORY_PERSON, mask=person.mask, keypoints=person.keypoints,
-                extra={"interaction": {"vehicle_index": position[person.car_index], "part": person.part,
-                                       "label": person.label}}))
-        sample = Sample(image=result.image, instances=instances, image_id=int(index), file_name=str(scene.image_id),
-                        ignore=scene.ignore_mask,
-                        meta={"K": scene.K, "epoch": int(epoch), "edit_stats": dict(result.stats)})
+            instances.append(
+                Instance(
+                    category_id=CATEGORY_PERSON,
+                    mask=person.mask,
+                    keypoints=person.keypoints,
+                    extra={
+                        "interaction": {
+                            "vehicle_index": position[person.car_index],
+                            "part": person.part,
+                            "label": person.label,
+                        }
+                    },
+                )
+            )
+        sample = Sample(
+            image=result.image,
+            instances=instances,
+            image_id=int(index),
+            file_name=str(scene.image_id),
+            ignore=scene.ignore_mask,
+            meta={"K": scene.K, "epoch": int(epoch), "edit_stats": dict(result.stats)},
+        )
         if self.transform is not None:
             sample = self.transform(sample, rng)
         return sample
@@ -198,11 +243,15 @@ class AugmentedDataset(torch.utils.data.Dataset):
             stats = sample.meta.get("edit_stats", {})
             self.edit_stats.update(stats)
             image, target = to_tensors(sample, keep_categories=self.keep_categories)
-            target["sample_stats"] = {**{f"skipped/{k}": int(v) for k, v in skipped.items()},
-                                      **{f"edit/{k}": int(v) for k, v in stats.items()}}
+            target["sample_stats"] = {
+                **{f"skipped/{k}": int(v) for k, v in skipped.items()},
+                **{f"edit/{k}": int(v) for k, v in stats.items()},
+            }
             return image, target
-        raise RuntimeError(f"{self.max_retries + 1} consecutive samples from index {index} failed; "
-                           f"skipped so far: {dict(self.skipped)}")
+        raise RuntimeError(
+            f"{self.max_retries + 1} consecutive samples from index {index} failed; "
+            f"skipped so far: {dict(self.skipped)}"
+        )
 
 
 class EpochIndexSampler(torch.utils.data.Sampler):
@@ -214,8 +263,9 @@ class EpochIndexSampler(torch.utils.data.Sampler):
     :class:`datamodules.datamodule.ResumableLoader`); the length stays the epoch's.
     """
 
-    def __init__(self, length: int, shuffle: bool = True, seed: int = 0, num_replicas: int | None = None,
-                 rank: int | None = None):
+    def __init__(
+        self, length: int, shuffle: bool = True, seed: int = 0, num_replicas: int | None = None, rank: int | None = None
+    ):
         self.length = int(length)
         self.shuffle = shuffle
         self.seed = int(seed)
@@ -239,7 +289,7 @@ class EpochIndexSampler(torch.utils.data.Sampler):
             order = list(range(self.length))
         per_rank = -(-self.length // self.num_replicas)
         order += order[: per_rank * self.num_replicas - len(order)]
-        return order[self.rank::self.num_replicas]
+        return order[self.rank :: self.num_replicas]
 
     def __iter__(self):
         skip, self.skip = self.skip, 0
@@ -262,9 +312,15 @@ class LabelledDataset(torch.utils.data.Dataset):
         keep_categories: labels kept in the targets; None keeps all.
     """
 
-    def __init__(self, dataset, size: tuple[int, int] | list[int] | None = None, flip_prob: float = 0.0,
-                 seed: int = 0, category_map: dict | None = None,
-                 keep_categories=(CATEGORY_CAR, CATEGORY_CAR_UNCOMMON)):
+    def __init__(
+        self,
+        dataset,
+        size: tuple[int, int] | list[int] | None = None,
+        flip_prob: float = 0.0,
+        seed: int = 0,
+        category_map: dict | None = None,
+        keep_categories=(CATEGORY_CAR, CATEGORY_CAR_UNCOMMON),
+    ):
         self.dataset = dataset
         self.transform = TrainTransform(size=size, flip_prob=flip_prob)
         self.seed = int(seed)
@@ -299,8 +355,14 @@ def synthetic_world(settings: dict, cache_root: str | Path | None = None) -> Pat
 class SyntheticSceneSource(ApolloSceneSource):
     """:class:`ApolloSceneSource` over the built-in synthetic world, built on first use into the cache."""
 
-    def __init__(self, world: dict, split: str = "train", size=None, max_images: int | None = None,
-                 cache_root: str | Path | None = None):
+    def __init__(
+        self,
+        world: dict,
+        split: str = "train",
+        size=None,
+        max_images: int | None = None,
+        cache_root: str | Path | None = None,
+    ):
         root = synthetic_world(world, cache_root)
         super().__init__(root, split=split, parts_dir=root / "parts", size=size, max_images=max_images)
 
@@ -320,8 +382,14 @@ def vus_coco_set(ann_file: str | Path, image_root: str | Path | None = None, siz
     return EvalDataset(VUSCocoDataset(ann_file, image_root), size=size)
 
 
-def coco_set(ann_file: str | Path, image_root: str | Path | None = None, size=None, flip_prob: float = 0.0,
-             seed: int = 0, contiguous: bool = True):
+def coco_set(
+    ann_file: str | Path,
+    image_root: str | Path | None = None,
+    size=None,
+    flip_prob: float = 0.0,
+    seed: int = 0,
+    contiguous: bool = True,
+):
     """A general COCO instance-segmentation file (the auxiliary backbone's pre-training); categories are
     mapped to 1..C in id order when ``contiguous``."""
     from datamodules.vus_coco import VUSCocoDataset
@@ -332,8 +400,16 @@ def coco_set(ann_file: str | Path, image_root: str | Path | None = None, size=No
     return LabelledDataset(ds, size=size, flip_prob=flip_prob, seed=seed, category_map=cmap, keep_categories=None)
 
 
-def instance_png_set(kind: str, root: str | Path, split: str, size=None, flip_prob: float = 0.0, seed: int = 0,
-                     holdout: str | None = None, holdout_fraction: float = 0.2):
+def instance_png_set(
+    kind: str,
+    root: str | Path,
+    split: str,
+    size=None,
+    flip_prob: float = 0.0,
+    seed: int = 0,
+    holdout: str | None = None,
+    holdout_fraction: float = 0.2,
+):
     """Cityscapes (``kind=cityscapes``) or KITTI (``kind=kitti``) car instances as a :class:`LabelledDataset`.
 
     ``holdout`` = ``train`` | ``val`` splits a folder that has no separate validation set (KITTI's labelled

@@ -88,10 +88,20 @@ class VUSDataModule(L.LightningDataModule):
         settings: other keys of the data config (kept for reference; the factories already hold them).
     """
 
-    def __init__(self, train: Callable | None = None, val: Callable | None = None, test: Callable | None = None,
-                 batch_size: int = 2, eval_batch_size: int = 2, num_workers: int = 0, seed: int = 0,
-                 pin_memory: bool = False, persistent_workers: bool = False, shuffle: bool = True,
-                 **settings):
+    def __init__(
+        self,
+        train: Callable | None = None,
+        val: Callable | None = None,
+        test: Callable | None = None,
+        batch_size: int = 2,
+        eval_batch_size: int = 2,
+        num_workers: int = 0,
+        seed: int = 0,
+        pin_memory: bool = False,
+        persistent_workers: bool = False,
+        shuffle: bool = True,
+        **settings,
+    ):
         super().__init__()
         # Free-form dataset settings the split factories refer to by interpolation (world, image_size...).
         self.settings = settings
@@ -112,8 +122,9 @@ class VUSDataModule(L.LightningDataModule):
             if factory is None:
                 return None
             self.datasets[split] = factory()
-            log.info("%s dataset: %d samples (%s)", split, len(self.datasets[split]),
-                     type(self.datasets[split]).__name__)
+            log.info(
+                "%s dataset: %d samples (%s)", split, len(self.datasets[split]), type(self.datasets[split]).__name__
+            )
         return self.datasets[split]
 
     def setup(self, stage: str | None = None) -> None:
@@ -123,9 +134,17 @@ class VUSDataModule(L.LightningDataModule):
 
     def _loader(self, dataset, batch_size: int, sampler=None, cls=WorkerLoader, generator=None):
         return cls(
-            dataset, batch_size=batch_size, sampler=sampler, shuffle=False, num_workers=self.num_workers,
-            collate_fn=collate, pin_memory=self.pin_memory, persistent_workers=self.persistent_workers,
-            worker_init_fn=_worker_init if self.num_workers > 0 else None, generator=generator)
+            dataset,
+            batch_size=batch_size,
+            sampler=sampler,
+            shuffle=False,
+            num_workers=self.num_workers,
+            collate_fn=collate,
+            pin_memory=self.pin_memory,
+            persistent_workers=self.persistent_workers,
+            worker_init_fn=_worker_init if self.num_workers > 0 else None,
+            generator=generator,
+        )
 
     def _train_progress(self) -> tuple[int, float]:
         loop = self.trainer.fit_loop
@@ -140,8 +159,9 @@ class VUSDataModule(L.LightningDataModule):
             sampler.set_epoch(self.trainer.current_epoch)
         # Its own generator: making an iterator draws the workers' base seed from it, not from the global
         # torch RNG, which then depends only on training steps (and is restored exactly on resume).
-        loader = self._loader(ds, self.batch_size, sampler, cls=ResumableLoader,
-                              generator=torch.Generator().manual_seed(self.seed))
+        loader = self._loader(
+            ds, self.batch_size, sampler, cls=ResumableLoader, generator=torch.Generator().manual_seed(self.seed)
+        )
         if self.trainer is not None:
             loader.progress = self._train_progress
         return loader

@@ -61,8 +61,12 @@ class CityscapesCars:
         stem = p.name[: -len("_leftImg8bit.png")]
         ann = self.root / "gtFine" / self.split / p.parent.name / f"{stem}_gtFine_instanceIds.png"
         ids = _read_ids(ann)
-        return Sample(image=read_image(p), instances=_instances(ids, 1000, self.min_pixels), image_id=index,
-                      file_name=str(p.relative_to(self.root)))
+        return Sample(
+            image=read_image(p),
+            instances=_instances(ids, 1000, self.min_pixels),
+            image_id=index,
+            file_name=str(p.relative_to(self.root)),
+        )
 
 
 class KittiInstanceCars:
@@ -81,5 +85,6 @@ class KittiInstanceCars:
     def __getitem__(self, index: int) -> Sample:
         p = self.images[index]
         ids = _read_ids(self.root / "instance" / p.name)
-        return Sample(image=read_image(p), instances=_instances(ids, 256, self.min_pixels), image_id=index,
-                      file_name=p.name)
+        return Sample(
+            image=read_image(p), instances=_instances(ids, 256, self.min_pixels), image_id=index, file_name=p.name
+        )

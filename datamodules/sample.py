@@ -70,8 +70,11 @@ def to_tensors(sample: Sample, keep_categories: tuple[int, ...] | None = None, m
     import torch
 
     H, W = sample.image.shape[:2]
-    keep = [inst for inst in sample.instances
-            if (keep_categories is None or inst.category_id in keep_categories) and int(inst.mask.sum()) >= min_area]
+    keep = [
+        inst
+        for inst in sample.instances
+        if (keep_categories is None or inst.category_id in keep_categories) and int(inst.mask.sum()) >= min_area
+    ]
     n = len(keep)
     masks = np.zeros((n, H, W), dtype=np.uint8)
     parts = np.zeros((n, H, W), dtype=np.uint8)
@@ -80,13 +83,15 @@ def to_tensors(sample: Sample, keep_categories: tuple[int, ...] | None = None, m
         if inst.part_mask is not None:
             parts[i] = inst.part_mask & inst.mask
     target = {
-        "boxes": torch.as_tensor(np.stack([box_from_mask(m) for m in masks]) if n else np.zeros((0, 4)),
-                                 dtype=torch.float32),
+        "boxes": torch.as_tensor(
+            np.stack([box_from_mask(m) for m in masks]) if n else np.zeros((0, 4)), dtype=torch.float32
+        ),
         "labels": torch.as_tensor([inst.category_id for inst in keep], dtype=torch.int64),
         "masks": torch.from_numpy(masks),
         "part_masks": torch.from_numpy(parts),
-        "states": torch.as_tensor(np.stack([inst.states for inst in keep]) if n else np.zeros((0, NUM_STATES)),
-                                  dtype=torch.float32),
+        "states": torch.as_tensor(
+            np.stack([inst.states for inst in keep]) if n else np.zeros((0, NUM_STATES)), dtype=torch.float32
+        ),
         "image_id": torch.tensor(int(sample.image_id), dtype=torch.int64),
     }
     image = torch.from_numpy(np.ascontiguousarray(sample.image.transpose(2, 0, 1))).float().div_(255.0)

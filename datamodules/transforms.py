@@ -42,8 +42,11 @@ def resize(sample: Sample, size: tuple[int, int]) -> Sample:
             kp = inst.keypoints.copy()
             kp[:, 0] = (kp[:, 0] + 0.5) * sx - 0.5
             kp[:, 1] = (kp[:, 1] + 0.5) * sy - 0.5
-        instances.append(replace(inst, mask=mask, box=box_from_mask(mask), part_mask=_resize_mask(inst.part_mask, size),
-                                 keypoints=kp))
+        instances.append(
+            replace(
+                inst, mask=mask, box=box_from_mask(mask), part_mask=_resize_mask(inst.part_mask, size), keypoints=kp
+            )
+        )
     meta = dict(sample.meta)
     if "K" in meta:
         from augment.camera import scale_intrinsics
@@ -63,14 +66,25 @@ def hflip(sample: Sample) -> Sample:
             kp[:, 0] = W - 1 - kp[:, 0]
         box = inst.box.copy()
         box[[0, 2]] = W - inst.box[[2, 0]]
-        instances.append(replace(
-            inst, mask=inst.mask[:, ::-1].copy(), box=box,
-            part_mask=None if inst.part_mask is None else inst.part_mask[:, ::-1].copy(),
-            states=np.asarray(inst.states)[_FLIP_PERM].copy(), keypoints=kp))
+        instances.append(
+            replace(
+                inst,
+                mask=inst.mask[:, ::-1].copy(),
+                box=box,
+                part_mask=None if inst.part_mask is None else inst.part_mask[:, ::-1].copy(),
+                states=np.asarray(inst.states)[_FLIP_PERM].copy(),
+                keypoints=kp,
+            )
+        )
     meta = dict(sample.meta)
     meta["flipped"] = not meta.get("flipped", False)
-    return replace(sample, image=sample.image[:, ::-1].copy(), instances=instances,
-                   ignore=None if sample.ignore is None else sample.ignore[:, ::-1].copy(), meta=meta)
+    return replace(
+        sample,
+        image=sample.image[:, ::-1].copy(),
+        instances=instances,
+        ignore=None if sample.ignore is None else sample.ignore[:, ::-1].copy(),
+        meta=meta,
+    )
 
 
 class TrainTransform:

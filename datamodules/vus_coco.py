@@ -101,8 +101,9 @@ class VUSCocoDataset:
         self.skipped: Counter[str] = Counter()
         for a in doc["annotations"]:
             if a.get("image_id") not in self.anns:
-                raise ApolloDataError(f"{self.ann_file}: annotation {a.get('id')} refers to unknown image_id "
-                                      f"{a.get('image_id')}")
+                raise ApolloDataError(
+                    f"{self.ann_file}: annotation {a.get('id')} refers to unknown image_id " f"{a.get('image_id')}"
+                )
             if a.get("iscrowd", 0):
                 self.skipped["iscrowd"] += 1
                 continue
@@ -124,8 +125,10 @@ class VUSCocoDataset:
         image = read_image(self.image_path(info))
         H, W = image.shape[:2]
         if (info.get("height", H), info.get("width", W)) != (H, W):
-            raise ApolloDataError(f"{self.ann_file}: image {info['id']} ({info['file_name']}) is {W}x{H}, "
-                                  f"annotation says {info.get('width')}x{info.get('height')}")
+            raise ApolloDataError(
+                f"{self.ann_file}: image {info['id']} ({info['file_name']}) is {W}x{H}, "
+                f"annotation says {info.get('width')}x{info.get('height')}"
+            )
         instances = []
         for a in self.anns[info["id"]]:
             where = f"{self.ann_file}: annotation {a.get('id')}"
@@ -133,12 +136,16 @@ class VUSCocoDataset:
             part = decode_segmentation(a.get("segmentation_part"), H, W, where + " field 'segmentation_part'")
             kp = a.get("keypoints")
             extra = {k: a[k] for k in ("id", "car_id", "pose", "interaction") if k in a}
-            instances.append(Instance(
-                category_id=int(a["category_id"]), mask=mask,
-                part_mask=part if part.any() else None,
-                states=read_states(a.get("states"), where),
-                keypoints=None if not kp else np.asarray(kp, dtype=np.float32).reshape(-1, 3),
-                extra=extra))
+            instances.append(
+                Instance(
+                    category_id=int(a["category_id"]),
+                    mask=mask,
+                    part_mask=part if part.any() else None,
+                    states=read_states(a.get("states"), where),
+                    keypoints=None if not kp else np.asarray(kp, dtype=np.float32).reshape(-1, 3),
+                    extra=extra,
+                )
+            )
         return Sample(image=image, instances=instances, image_id=int(info["id"]), file_name=info["file_name"])
 
 
@@ -156,9 +163,15 @@ def write_vus_coco(samples: list[Sample], path: str | Path, image_sizes: list[tu
             if area == 0:
                 continue
             x0, y0, x1, y1 = (float(v) for v in inst.box)
-            ann = {"id": ids[i], "image_id": int(s.image_id), "category_id": int(inst.category_id),
-                   "bbox": [x0, y0, x1 - x0, y1 - y0], "area": area, "iscrowd": 0,
-                   "segmentation": encode_mask(inst.mask)}
+            ann = {
+                "id": ids[i],
+                "image_id": int(s.image_id),
+                "category_id": int(inst.category_id),
+                "bbox": [x0, y0, x1 - x0, y1 - y0],
+                "area": area,
+                "iscrowd": 0,
+                "segmentation": encode_mask(inst.mask),
+            }
             if inst.category_id != CATEGORY_PERSON:
                 pm = inst.part_mask if inst.part_mask is not None else None
                 ann["segmentation_part"] = encode_mask(pm & inst.mask) if pm is not None and pm.any() else []

@@ -72,18 +72,34 @@ def box_car_parts(vertices, faces) -> PartAnnotation:
     """Door (front left, on -x), bonnet (top, front) and four lamps of :func:`box_car`."""
     lo, hi = BOX
     parts = {
-        "door_fl": Part("door_fl", "movable", _select(vertices, faces, [-1, -0.55, 0.0], [-0.85, 0.45, 1.0], [-1, 0, 0]),
-                        Hinge(np.array([lo[0], 0.0, 1.0]), np.array([0.0, 1.0, 0.0])), (0.0, 70.0)),
-        "bonnet": Part("bonnet", "movable", _select(vertices, faces, [-0.8, -1, 1.2], [0.8, -0.65, 2.15], [0, -1, 0]),
-                       Hinge(np.array([0.0, lo[1], 1.2]), np.array([-1.0, 0.0, 0.0])), (0.0, 60.0)),
-        "headlight_left": Part("headlight_left", "semantic",
-                               _select(vertices, faces, [-0.85, -0.4, 2.15], [-0.45, -0.1, 2.3], [0, 0, 1])),
-        "headlight_right": Part("headlight_right", "semantic",
-                                _select(vertices, faces, [0.45, -0.4, 2.15], [0.85, -0.1, 2.3], [0, 0, 1])),
-        "taillight_left": Part("taillight_left", "semantic",
-                               _select(vertices, faces, [-0.85, -0.4, -2.3], [-0.45, -0.1, -2.15], [0, 0, -1])),
-        "taillight_right": Part("taillight_right", "semantic",
-                                _select(vertices, faces, [0.45, -0.4, -2.3], [0.85, -0.1, -2.15], [0, 0, -1])),
+        "door_fl": Part(
+            "door_fl",
+            "movable",
+            _select(vertices, faces, [-1, -0.55, 0.0], [-0.85, 0.45, 1.0], [-1, 0, 0]),
+            Hinge(np.array([lo[0], 0.0, 1.0]), np.array([0.0, 1.0, 0.0])),
+            (0.0, 70.0),
+        ),
+        "bonnet": Part(
+            "bonnet",
+            "movable",
+            _select(vertices, faces, [-0.8, -1, 1.2], [0.8, -0.65, 2.15], [0, -1, 0]),
+            Hinge(np.array([0.0, lo[1], 1.2]), np.array([-1.0, 0.0, 0.0])),
+            (0.0, 60.0),
+        ),
+        "headlight_left": Part(
+            "headlight_left", "semantic", _select(vertices, faces, [-0.85, -0.4, 2.15], [-0.45, -0.1, 2.3], [0, 0, 1])
+        ),
+        "headlight_right": Part(
+            "headlight_right", "semantic", _select(vertices, faces, [0.45, -0.4, 2.15], [0.85, -0.1, 2.3], [0, 0, 1])
+        ),
+        "taillight_left": Part(
+            "taillight_left",
+            "semantic",
+            _select(vertices, faces, [-0.85, -0.4, -2.3], [-0.45, -0.1, -2.15], [0, 0, -1]),
+        ),
+        "taillight_right": Part(
+            "taillight_right", "semantic", _select(vertices, faces, [0.45, -0.4, -2.3], [0.85, -0.1, -2.15], [0, 0, -1])
+        ),
     }
     frame = {"front": np.array([0.0, 0, 1]), "left": np.array([-1.0, 0, 0]), "up": np.array([0.0, -1, 0])}
     return PartAnnotation(model="box-car", frame=frame, parts=parts)
@@ -96,8 +112,14 @@ def box_scene_car(pose, car_id: int = 0) -> SceneCar:
     if "v" not in _BOX_CACHE:
         v, f = box_car()
         _BOX_CACHE.update(v=v, f=f, parts=box_car_parts(v, f))
-    return SceneCar(vertices=_BOX_CACHE["v"], faces=_BOX_CACHE["f"], pose=np.asarray(pose, float),
-                    parts=_BOX_CACHE["parts"], model="box-car", car_id=car_id)
+    return SceneCar(
+        vertices=_BOX_CACHE["v"],
+        faces=_BOX_CACHE["f"],
+        pose=np.asarray(pose, float),
+        parts=_BOX_CACHE["parts"],
+        model="box-car",
+        car_id=car_id,
+    )
 
 
 def pose_front_left(z: float = 9.0, x: float = -1.0, heading: float = 2.3) -> np.ndarray:

@@ -6,9 +6,19 @@ import cv2
 import numpy as np
 import pytest
 
-from datamodules.apollocar3d import (ApolloCar3DTree, ApolloDataError, CarModel, KagglePKUTree, load_car_model,
-                                     load_car_poses, read_image, read_keypoints, save_car_model, save_car_poses,
-                                     CarPose)
+from datamodules.apollocar3d import (
+    ApolloCar3DTree,
+    ApolloDataError,
+    CarModel,
+    KagglePKUTree,
+    load_car_model,
+    load_car_poses,
+    read_image,
+    read_keypoints,
+    save_car_model,
+    save_car_poses,
+    CarPose,
+)
 from tests.conftest import write_json
 
 
@@ -32,6 +42,7 @@ def test_real_old_pickle_loads(apollo_shared):
 class _Evil:
     def __reduce__(self):
         import os
+
         return (os.system, ("echo pwned > /tmp/vusnet_pwned",))
 
 
@@ -41,6 +52,7 @@ def test_crafted_pickle_is_refused(tmp_path):
     with pytest.raises(ApolloDataError, match=r"evil\.pkl.*refus.*posix.system|evil\.pkl.*refus"):
         load_car_model(p)
     import os
+
     assert not os.path.exists("/tmp/vusnet_pwned")
 
 
@@ -49,7 +61,9 @@ def test_model_errors_name_file_and_field(tmp_path):
     with pytest.raises(ApolloDataError, match=r"m\.json.*'faces'.*out of range.*1\.\.3"):
         load_car_model(bad)
     with pytest.raises(ApolloDataError, match=r"nan\.json.*'vertices'.*NaN"):
-        load_car_model(write_json(tmp_path / "nan.json", {"vertices": [[0, 0, float("nan")]] * 3, "faces": [[1, 2, 3]]}))
+        load_car_model(
+            write_json(tmp_path / "nan.json", {"vertices": [[0, 0, float("nan")]] * 3, "faces": [[1, 2, 3]]})
+        )
     with pytest.raises(ApolloDataError, match="unknown car model format"):
         load_car_model(tmp_path / "m.obj")
 
@@ -74,8 +88,10 @@ def test_real_poses_load(apollo_shared):
 
 
 def test_nan_pose_error_names_file_and_car(tmp_path):
-    p = write_json(tmp_path / "img.json", [{"car_id": 2, "pose": [0, 0, 0, 1, 2, 3]},
-                                           {"car_id": 2, "pose": [0, 0, float("nan"), 1, 2, 3]}])
+    p = write_json(
+        tmp_path / "img.json",
+        [{"car_id": 2, "pose": [0, 0, 0, 1, 2, 3]}, {"car_id": 2, "pose": [0, 0, float("nan"), 1, 2, 3]}],
+    )
     with pytest.raises(ApolloDataError, match=r"img\.json: car 1: field 'pose' contains NaN"):
         load_car_poses(p)
 
@@ -152,15 +168,18 @@ def test_keypoint_errors(tmp_path):
 def test_kaggle_variant(tmp_path, apollo_shared):
     (tmp_path / "car_models_json").mkdir()
     (tmp_path / "car_models_json" / "biaozhi-liangxiang.json").write_bytes(
-        (apollo_shared / "car_models_json" / "biaozhi-liangxiang.json").read_bytes())
+        (apollo_shared / "car_models_json" / "biaozhi-liangxiang.json").read_bytes()
+    )
     (tmp_path / "camera").mkdir()
     (tmp_path / "camera" / "camera_intrinsic.txt").write_text(
-        "fx = 2304.5479;\nfy = 2305.8757;\ncx = 1686.2379;\ncy = 1354.9849;\n")
+        "fx = 2304.5479;\nfy = 2305.8757;\ncx = 1686.2379;\ncy = 1354.9849;\n"
+    )
     (tmp_path / "train.csv").write_text(
         "ImageId,PredictionString\n"
         "ID_a,2 0.1 0.2 0.3 1.0 2.0 30.0 2 -0.1 -0.2 -0.3 -1 2 20\n"
         "ID_b,5 0 0 0 0 0 10\n"
-        "ID_c,2 0 0 nan 0 0 10\n")
+        "ID_c,2 0 0 nan 0 0 10\n"
+    )
     tree = KagglePKUTree(tmp_path, split="all")
     assert [s.image_id for s in tree] == ["ID_a"]
     assert tree.skipped == {"missing_model": 1, "bad_prediction_string": 1}

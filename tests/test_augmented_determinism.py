@@ -21,8 +21,13 @@ def cache(tmp_path_factory):
 
 
 def _batches(cache, workers: int, seed: int = 0, epoch: int = 0) -> list:
-    train = functools.partial(AugmentedDataset, source=SyntheticSceneSource(WORLD, cache_root=cache), edit=EDIT,
-                              seed=seed, transform=TrainTransform(size=(160, 128), flip_prob=0.5))
+    train = functools.partial(
+        AugmentedDataset,
+        source=SyntheticSceneSource(WORLD, cache_root=cache),
+        edit=EDIT,
+        seed=seed,
+        transform=TrainTransform(size=(160, 128), flip_prob=0.5),
+    )
     dm = VUSDataModule(train=train, batch_size=2, num_workers=workers, seed=seed)
     dm.setup("fit")
     loader = dm.train_dataloader()

@@ -9,8 +9,11 @@ from vusnet.cli.compare import compare
 def _run(d, exp, metrics, max_images=None):
     (d / ".hydra").mkdir(parents=True)
     (d / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump([f"experiment={exp}"]))
-    cfg = {"data": {"world": {"num_images": 200}, "train": {"source": {"max_images": max_images}}},
-           "model": {"backbones": exp}, "paths": {"output_dir": str(d)}}
+    cfg = {
+        "data": {"world": {"num_images": 200}, "train": {"source": {"max_images": max_images}}},
+        "model": {"backbones": exp},
+        "paths": {"output_dir": str(d)},
+    }
     (d / ".hydra" / "config.yaml").write_text(yaml.safe_dump(cfg))
     if metrics is not None:
         (d / "metrics.json").write_text(json.dumps(metrics))
@@ -49,12 +52,24 @@ def test_compare_paper_tables_layout_and_incomplete_runs(tmp_path, capsys):
     """The structure table as the paper prints it (tasks x runs, its column order), from the runs'
     paper.table/paper.row; a killed run is incomplete, a failed one failed with its error."""
     sweep = tmp_path / "sweep"
-    _paper_run(sweep / "0", "struct_two_frozen", "structure", "T. B. Frozen",
-               {"test/bbox_map": 0.7, "test/segm_map": 0.5, "test/part_map": 0.25, "test/state_match": 0.875})
-    _paper_run(sweep / "1", "struct_single_trainable", "structure", "S. B. Retrained", None,
-               {"status": "running", "pid": 1})
-    _paper_run(sweep / "2", "struct_single_frozen", "structure", "S. B. Frozen", None,
-               {"status": "failed", "error": "RuntimeError: out of memory"})
+    _paper_run(
+        sweep / "0",
+        "struct_two_frozen",
+        "structure",
+        "T. B. Frozen",
+        {"test/bbox_map": 0.7, "test/segm_map": 0.5, "test/part_map": 0.25, "test/state_match": 0.875},
+    )
+    _paper_run(
+        sweep / "1", "struct_single_trainable", "structure", "S. B. Retrained", None, {"status": "running", "pid": 1}
+    )
+    _paper_run(
+        sweep / "2",
+        "struct_single_frozen",
+        "structure",
+        "S. B. Frozen",
+        None,
+        {"status": "failed", "error": "RuntimeError: out of memory"},
+    )
     lines = compare([str(sweep)]).splitlines()
     assert lines[0] == "| Tasks | S. B. Retrained | S. B. Frozen | T. B. Frozen |"
     assert lines[2] == "| Detection (mAP) | incomplete | failed | 0.700 |"
@@ -69,10 +84,19 @@ def test_compare_paper_tables_layout_and_incomplete_runs(tmp_path, capsys):
 
 def test_compare_comparison_table_rows_in_the_papers_order(tmp_path):
     sweep = tmp_path / "sweep"
-    _paper_run(sweep / "0", "cmp_ours_ours", "comparison", "Our Network + Our Data",
-               {"test/bbox_max_iou": 0.862, "test/segm_max_iou": 0.815})
-    _paper_run(sweep / "1", "cmp_maskrcnn_existing", "comparison", "Mask-RCNN + Existing Data",
-               {"test/bbox_max_iou": 0.751})
+    _paper_run(
+        sweep / "0",
+        "cmp_ours_ours",
+        "comparison",
+        "Our Network + Our Data",
+        {"test/bbox_max_iou": 0.862, "test/segm_max_iou": 0.815},
+    )
+    _paper_run(
+        sweep / "1", "cmp_maskrcnn_existing", "comparison", "Mask-RCNN + Existing Data", {"test/bbox_max_iou": 0.751}
+    )
     lines = compare([str(sweep)]).splitlines()
     assert lines[0] == "| Methods | 2D Det. (IoU) | Ins. Seg. (IoU) |"
-    assert lines[2:] == ["| Mask-RCNN + Existing Data | 0.751 | missing |", "| Our Network + Our Data | 0.862 | 0.815 |"]
+    assert lines[2:] == [
+        "| Mask-RCNN + Existing Data | 0.751 | missing |",
+        "| Our Network + Our Data | 0.862 | 0.815 |",
+    ]

@@ -68,9 +68,12 @@ def test_vus_coco_roundtrip_and_pycocotools(tmp_path):
     s = _sample()
     cv2.imwrite(str(tmp_path / "a.png"), s.image)
     s.instances[0].extra = {"car_id": 2, "pose": [0.1, 0, 0, 1, 2, 3]}
-    person = Instance(category_id=3, mask=np.pad(np.ones((5, 3), bool), ((30, 5), (40, 17))),
-                      keypoints=np.ones((17, 3), np.float32),
-                      extra={"interaction": {"vehicle_index": 0, "part": "door_fl", "label": "get_in"}})
+    person = Instance(
+        category_id=3,
+        mask=np.pad(np.ones((5, 3), bool), ((30, 5), (40, 17))),
+        keypoints=np.ones((17, 3), np.float32),
+        extra={"interaction": {"vehicle_index": 0, "part": "door_fl", "label": "get_in"}},
+    )
     s.instances.append(person)
     write_vus_coco([s], tmp_path / "vus.json")
     coco = COCO(str(tmp_path / "vus.json"))
@@ -88,11 +91,23 @@ def test_release_format_six_states_and_polygons(tmp_path):
     import cv2
 
     cv2.imwrite(str(tmp_path / "r.jpg"), np.zeros((50, 50, 3), np.uint8))
-    doc = {"images": [{"id": 1, "file_name": "r.jpg", "width": 50, "height": 50}],
-           "categories": [{"id": 1, "name": "car"}, {"id": 2, "name": "car_uncommon"}],
-           "annotations": [{"id": 1, "image_id": 1, "category_id": 2, "bbox": [10, 10, 20, 20], "iscrowd": 0,
-                            "area": 400, "segmentation": [[10, 10, 30, 10, 30, 30, 10, 30]],
-                            "segmentation_part": [[10, 10, 20, 10, 20, 20, 10, 20]], "states": [0, 1, 0, 0, 0, 0]}]}
+    doc = {
+        "images": [{"id": 1, "file_name": "r.jpg", "width": 50, "height": 50}],
+        "categories": [{"id": 1, "name": "car"}, {"id": 2, "name": "car_uncommon"}],
+        "annotations": [
+            {
+                "id": 1,
+                "image_id": 1,
+                "category_id": 2,
+                "bbox": [10, 10, 20, 20],
+                "iscrowd": 0,
+                "area": 400,
+                "segmentation": [[10, 10, 30, 10, 30, 30, 10, 30]],
+                "segmentation_part": [[10, 10, 20, 10, 20, 20, 10, 20]],
+                "states": [0, 1, 0, 0, 0, 0],
+            }
+        ],
+    }
     (tmp_path / "rel.json").write_text(json.dumps(doc))
     inst = VUSCocoDataset(tmp_path / "rel.json")[0].instances[0]
     assert inst.states.tolist() == [0, 1] + [0] * 10
@@ -108,8 +123,18 @@ def test_crowd_annotations_are_counted_in_skipped_and_logged_once(tmp_path, capl
 
     cv2.imwrite(str(tmp_path / "r.jpg"), np.zeros((50, 50, 3), np.uint8))
     box = [[10, 10, 30, 10, 30, 30, 10, 30]]
-    anns = [{"id": k + 1, "image_id": 1, "category_id": 1, "bbox": [10, 10, 20, 20], "iscrowd": crowd,
-             "area": 400, "segmentation": box} for k, crowd in enumerate((0, 1, 1))]
+    anns = [
+        {
+            "id": k + 1,
+            "image_id": 1,
+            "category_id": 1,
+            "bbox": [10, 10, 20, 20],
+            "iscrowd": crowd,
+            "area": 400,
+            "segmentation": box,
+        }
+        for k, crowd in enumerate((0, 1, 1))
+    ]
     doc = {"images": [{"id": 1, "file_name": "r.jpg", "width": 50, "height": 50}], "annotations": anns}
     (tmp_path / "crowd.json").write_text(json.dumps(doc))
     with caplog.at_level("WARNING", logger="datamodules.vus_coco"):

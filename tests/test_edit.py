@@ -9,8 +9,17 @@ import numpy as np
 import pytest
 
 from augment.camera import backproject, model_to_camera, pose_to_rt, project
-from augment.edit import (CarEdit, EditConfig, PartMotion, bbox_from_mask, car_stats, edit_scene, knn_fill,
-                          model_data, render_scene)
+from augment.edit import (
+    CarEdit,
+    EditConfig,
+    PartMotion,
+    bbox_from_mask,
+    car_stats,
+    edit_scene,
+    knn_fill,
+    model_data,
+    render_scene,
+)
 from augment.edit.scene import PART_INDEX
 from augment.vocab import CATEGORY_CAR, CATEGORY_CAR_UNCOMMON, STATE_INDEX
 from tests.edit_scenes import make_scene, pose_front_left
@@ -43,7 +52,9 @@ def test_eq1_then_projection_returns_the_pixel(scene):
     # float32 depth of the z-buffer bounds the round trip
     assert np.abs(uv2 - uv).max() < 1e-3
     # and the points lie on the door: within the door faces' model-frame box
-    door = model_data(scene.cars[0]).vertices[model_data(scene.cars[0]).faces[scene.cars[0].parts.parts["door_fl"].faces]]
+    door = model_data(scene.cars[0]).vertices[
+        model_data(scene.cars[0]).faces[scene.cars[0].parts.parts["door_fl"].faces]
+    ]
     lo, hi = door.reshape(-1, 3).min(0) - 1e-3, door.reshape(-1, 3).max(0) + 1e-3
     assert np.all((P >= lo) & (P <= hi))
 
@@ -57,7 +68,7 @@ def test_knn_fill_weights_match_eqs_3_4():
     d = np.linalg.norm(valid - hole, axis=1)
     order = np.argsort(d)
     d_max = d[order[8]]  # (K+1)-th nearest, K = 8
-    w = (1 - d[order[:8]] ** 2 / d_max ** 2) ** 2
+    w = (1 - d[order[:8]] ** 2 / d_max**2) ** 2
     w /= w.sum()
     np.testing.assert_allclose(got, w @ vals[order[:8]], rtol=1e-5)
     # a constant field stays constant, with fewer than K+1 valued pixels too
@@ -132,10 +143,10 @@ def test_car_in_front_stays_in_front_and_open_part_covers_car_behind():
 @pytest.mark.parametrize("warp", ["inverse", "forward_knn"])
 def test_awkward_cars_do_not_crash(warp):
     poses = [
-        pose_front_left(heading=0.9, z=7.0, x=-5.0),   # partly outside the image (left border)
-        pose_front_left(heading=-0.9, z=9.0, x=2.0),   # door_fl on the far side: fully occluded part
-        np.array([0.0, 0.9, np.pi, 0.0, 1.0, -6.0]),   # behind the camera
-        np.array([0.0, 0.9, np.pi, 0.0, 1.0, 0.5]),    # crossing the camera plane
+        pose_front_left(heading=0.9, z=7.0, x=-5.0),  # partly outside the image (left border)
+        pose_front_left(heading=-0.9, z=9.0, x=2.0),  # door_fl on the far side: fully occluded part
+        np.array([0.0, 0.9, np.pi, 0.0, 1.0, -6.0]),  # behind the camera
+        np.array([0.0, 0.9, np.pi, 0.0, 1.0, 0.5]),  # crossing the camera plane
         pose_front_left(heading=0.9, z=300.0, x=3.0),  # tiny
     ]
     scene = make_scene(poses)
@@ -173,7 +184,7 @@ def test_lights_recolour_lamps_with_glow():
     # glow: pixels around the lamps brighten too, not only the lamp
     ring = np.zeros_like(lamps)
     ys, xs = np.nonzero(lamps)
-    ring[max(0, ys.min() - 4):ys.max() + 5, max(0, xs.min() - 4):xs.max() + 5] = True
+    ring[max(0, ys.min() - 4) : ys.max() + 5, max(0, xs.min() - 4) : xs.max() + 5] = True
     ring &= ~lamps
     assert (stop.image[ring].astype(int).sum(1) > scene.image[ring].astype(int).sum(1)).mean() > 0.5
     (lab,) = stop.labels
@@ -221,8 +232,9 @@ def test_real_models_with_fixture_parts_open_a_door(real_instances):
         door = max(("door_fl", "door_fr"), key=lambda p: st.part_pixels.get(p, 0))
         if st.part_pixels.get(door, 0) < 50:
             continue
-        res = edit_scene(scene, np.random.default_rng(0), EditConfig(),
-                         edits=[CarEdit(0, (PartMotion(door, np.deg2rad(60.0)),))])
+        res = edit_scene(
+            scene, np.random.default_rng(0), EditConfig(), edits=[CarEdit(0, (PartMotion(door, np.deg2rad(60.0)),))]
+        )
         (lab,) = res.labels
         assert lab.states[STATE_INDEX[f"{door}_open"]] == 1
         assert lab.part_mask.sum() > 30 and not (lab.part_mask & ~lab.mask).any()
@@ -240,10 +252,19 @@ def test_preview_cli_writes_a_grid(tmp_path, apollo_shared):
     from vusnet.paths import CONF_DIR
 
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        cfg = compose(config_name="augment_preview", return_hydra_config=False, overrides=[
-            "preview.num=1", "preview.width=846", "preview.cell_width=320", f"preview.out={tmp_path / 'p.png'}",
-            f"paths.root_dir={tmp_path}", f"paths.output_dir={tmp_path}",
-            f"paths.shared_dir={apollo_shared.parent}"])
+        cfg = compose(
+            config_name="augment_preview",
+            return_hydra_config=False,
+            overrides=[
+                "preview.num=1",
+                "preview.width=846",
+                "preview.cell_width=320",
+                f"preview.out={tmp_path / 'p.png'}",
+                f"paths.root_dir={tmp_path}",
+                f"paths.output_dir={tmp_path}",
+                f"paths.shared_dir={apollo_shared.parent}",
+            ],
+        )
     import cv2
 
     out = preview(cfg)
@@ -271,14 +292,16 @@ def test_pixel_thresholds_scale_with_the_image_width():
 
     scene = make_scene([pose_front_left(heading=2.0, z=8.0)])
     width = scene.size[1]
-    stats = [CarStats(visible_pixels=1000, own_pixels=1000, truncation=0.0, behind_camera=False,
-                      part_pixels={"door_fl": 50})]
+    stats = [
+        CarStats(visible_pixels=1000, own_pixels=1000, truncation=0.0, behind_camera=False, part_pixels={"door_fl": 50})
+    ]
     # 1500 pixels at this width: the 1000-pixel car is too small; given at twice this width the threshold
     # is a quarter (375 pixels) here and the car is edited.
     _, reasons = plan_edits(scene, stats, EditConfig(p_edit=1.0, min_area=1500), np.random.default_rng(0))
     assert reasons["too_small"] == 1 and reasons["edited"] == 0
-    edits, reasons = plan_edits(scene, stats, EditConfig(p_edit=1.0, min_area=1500, pixels_at_width=2 * width),
-                                np.random.default_rng(0))
+    edits, reasons = plan_edits(
+        scene, stats, EditConfig(p_edit=1.0, min_area=1500, pixels_at_width=2 * width), np.random.default_rng(0)
+    )
     assert reasons["edited"] == 1 and edits[0].motions
 
 

@@ -31,8 +31,16 @@ TB_FAST = ["+logger.tensorboard.max_queue=1", "+logger.tensorboard.flush_secs=1"
 LAST_CKPT_ONLY = ["~callbacks.epoch_checkpoint", "~callbacks.best_checkpoint"]
 
 PAPER_EXPERIMENTS = {
-    "comparison": ["cmp_maskrcnn_existing", "cmp_maskrcnn_editing", "cmp_maskrcnn_ours", "cmp_maskrcnn_rendering",
-                   "cmp_ours_existing", "cmp_ours_editing", "cmp_ours_rendering", "cmp_ours_ours"],
+    "comparison": [
+        "cmp_maskrcnn_existing",
+        "cmp_maskrcnn_editing",
+        "cmp_maskrcnn_ours",
+        "cmp_maskrcnn_rendering",
+        "cmp_ours_existing",
+        "cmp_ours_editing",
+        "cmp_ours_rendering",
+        "cmp_ours_ours",
+    ],
     "structure": ["struct_single_trainable", "struct_single_frozen", "struct_two_frozen"],
     "envmap": ["envmap_off", "envmap_on"],
     "size": [f"size_{k}k" for k in range(5, 45, 5)],
@@ -62,7 +70,10 @@ def test_paper_experiments_compose_with_their_table_rows():
             backbones = OmegaConf.select(cfg, "model.model.backbones")
             if name.startswith("cmp_maskrcnn") or name == "abl_vus_data_maskrcnn":
                 assert (backbones, cfg.model.model.part_head, cfg.model.model.state_head) == (
-                    "single_trainable", False, "none")
+                    "single_trainable",
+                    False,
+                    "none",
+                )
             if name.startswith("struct_"):
                 assert backbones == name.removeprefix("struct_")
     assert len(seen) == sum(map(len, PAPER_EXPERIMENTS.values()))
@@ -142,8 +153,15 @@ def _toy_fit(tmp: Path, max_steps: int, crash_at: int | None = None, ckpt: Path 
     dm = VUSDataModule(train=_KeyDataset, batch_size=2, seed=3)
     model = Toy()
     ckpt_cb = L.pytorch.callbacks.ModelCheckpoint(dirpath=tmp, every_n_train_steps=1, save_top_k=0, save_last=True)
-    trainer = L.Trainer(max_steps=max_steps, accelerator="cpu", logger=False, enable_progress_bar=False,
-                        enable_model_summary=False, callbacks=[CrashAt(), ckpt_cb], use_distributed_sampler=False)
+    trainer = L.Trainer(
+        max_steps=max_steps,
+        accelerator="cpu",
+        logger=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        callbacks=[CrashAt(), ckpt_cb],
+        use_distributed_sampler=False,
+    )
     try:
         trainer.fit(model, datamodule=dm, ckpt_path=str(ckpt) if ckpt else None)
     except _Crash:
@@ -176,8 +194,7 @@ def _env(outputs: Path) -> dict:
 
 
 def _train(outputs: Path, args: list[str], timeout: int = 300) -> subprocess.CompletedProcess:
-    return subprocess.run([*TRAIN, *args], cwd=REPO, env=_env(outputs), capture_output=True, text=True,
-                          timeout=timeout)
+    return subprocess.run([*TRAIN, *args], cwd=REPO, env=_env(outputs), capture_output=True, text=True, timeout=timeout)
 
 
 def _all_scalars(run_dir: Path) -> dict[str, list[tuple[int, float]]]:
@@ -228,8 +245,10 @@ def test_compare_on_the_sweep(sweep, capsys):
     lines = text.splitlines()
     assert lines[0] == "| Methods | 2D Det. (IoU) | Ins. Seg. (IoU) |"
     metrics = json.loads((sweep_dir / "0" / "metrics.json").read_text())
-    assert lines[2] == (f"| tiny (model.model.backbone=mobilenet_v3) | {metrics['test/bbox_max_iou']:.3f} | "
-                        f"{metrics['test/segm_max_iou']:.3f} |")
+    assert lines[2] == (
+        f"| tiny (model.model.backbone=mobilenet_v3) | {metrics['test/bbox_max_iou']:.3f} | "
+        f"{metrics['test/segm_max_iou']:.3f} |"
+    )
     assert lines[3] == "| tiny (model.model.backbone=no_such_net) | failed | failed |"
     out = capsys.readouterr().out
     assert "overrides that differ" in out and "model.model.backbone=no_such_net" in out
@@ -244,10 +263,16 @@ def test_resume_after_sigkill_continues_the_steps_exactly(outputs, sweep):
     """Kill a real run with SIGKILL once a step checkpoint exists, resume it: the step count goes on, no
     TensorBoard step repeats, and the losses after the resume are those of the sweep's uninterrupted job
     with the same settings."""
-    args = ["experiment=tiny", "model.model.backbone=mobilenet_v3", *TB_FAST, "hydra.run.dir=${paths.output_root}/killed"]
+    args = [
+        "experiment=tiny",
+        "model.model.backbone=mobilenet_v3",
+        *TB_FAST,
+        "hydra.run.dir=${paths.output_root}/killed",
+    ]
     run_dir = outputs / "killed"
-    proc = subprocess.Popen([*TRAIN, *args], cwd=REPO, env=_env(outputs), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [*TRAIN, *args], cwd=REPO, env=_env(outputs), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+    )
     last = run_dir / "checkpoints" / "last.ckpt"
     deadline = time.time() + 240
     killed_at = None
@@ -287,7 +312,7 @@ def test_resume_after_sigkill_continues_the_steps_exactly(outputs, sweep):
         assert [s for s in steps if s >= step] == [s for s in ref_steps if s >= step], tag
         assert not Counter(steps) - Counter(ref_steps), (tag, steps, ref_steps)
     losses = got["train/loss_step"]
-    assert [s for s, _ in losses][-(4 - step):] == list(range(step, 4))
+    assert [s for s, _ in losses][-(4 - step) :] == list(range(step, 4))
     reference = dict(ref["train/loss_step"])
     for s, v in losses:  # the same batches, random draws and weights: the same losses
         assert v == pytest.approx(reference[s], rel=1e-5, abs=1e-6), (s, v, reference[s])
@@ -296,8 +321,18 @@ def test_resume_after_sigkill_continues_the_steps_exactly(outputs, sweep):
 @pytest.mark.slow
 def test_ddp_two_processes_on_cpu(outputs):
     run_dir = outputs / "ddp"
-    proc = _train(outputs, ["experiment=tiny", "trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2",
-                            "trainer.max_steps=2", "hydra.run.dir=${paths.output_root}/ddp", *LAST_CKPT_ONLY])
+    proc = _train(
+        outputs,
+        [
+            "experiment=tiny",
+            "trainer=ddp",
+            "trainer.accelerator=cpu",
+            "trainer.devices=2",
+            "trainer.max_steps=2",
+            "hydra.run.dir=${paths.output_root}/ddp",
+            *LAST_CKPT_ONLY,
+        ],
+    )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
     log = proc.stdout + proc.stderr
     assert "GLOBAL_RANK: 1, MEMBER: 2/2" in log
@@ -316,9 +351,20 @@ def test_ddp_two_processes_on_cpu(outputs):
 def test_ddp_jobs_of_a_sweep_share_their_job_folder(outputs):
     """Two DDP jobs in one sweep process: each job's ranks use that job's own overrides and folder (not the
     whole sweep again), and the second job starts its own process group."""
-    proc = _train(outputs, ["-m", "experiment=tiny", "trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2",
-                            "trainer.max_steps=1", "seed=0,1", f"hydra.sweep.dir={outputs / 'ddp_sweep'}",
-                            *LAST_CKPT_ONLY])
+    proc = _train(
+        outputs,
+        [
+            "-m",
+            "experiment=tiny",
+            "trainer=ddp",
+            "trainer.accelerator=cpu",
+            "trainer.devices=2",
+            "trainer.max_steps=1",
+            "seed=0,1",
+            f"hydra.sweep.dir={outputs / 'ddp_sweep'}",
+            *LAST_CKPT_ONLY,
+        ],
+    )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
     sweep_dir = outputs / "ddp_sweep"
     assert sorted(p.name for p in sweep_dir.iterdir() if p.is_dir()) == ["0", "1"]

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 
-
 def test_rest_pose_skins_to_rest(body):
     posed = body.pose(body.identity_pose())
     assert np.abs(posed.vertices - body.rest_vertices).max() < 1e-9
@@ -34,6 +33,7 @@ def test_shape_components_change_stature(body):
 
 def test_rigid_rotation_of_root_is_rigid(body):
     from augment.human.body import rotvec_to_matrix
+
     D = body.identity_pose()
     D[0] = rotvec_to_matrix(np.array([0.0, 0.7, 0.0]))
     posed = body.pose(D, translation=np.array([1.0, 0.0, 2.0]))
@@ -51,6 +51,7 @@ def test_skinning_matches_anny(body):
     import torch
 
     from augment.human.asset import _ANNY_TO_BODY as A, _import_anny
+
     anny = _import_anny()
     m = anny.Anny()
     torch.manual_seed(0)
@@ -74,6 +75,7 @@ def test_skinning_matches_anny(body):
 
 def test_two_bone_ik_reaches_and_clamps(body):
     from augment.human.placement import two_bone_ik
+
     h = body.rest_heads
     S = h[body.bone("upperarm01.R")]
     for offset in ([-0.2, -0.2, 0.4], [-0.3, 0.2, 0.3], [0.1, -0.4, 0.3]):
@@ -89,6 +91,7 @@ def test_two_bone_ik_reaches_and_clamps(body):
 
 def test_keyframe_angles_are_realised(body):
     from augment.human.motion import Keyframe, frame_rotations
+
     k = Keyframe(0.0, primary_elbow=90, primary_flex=0, primary_abd=0, lead_hip=40, lead_knee=60)
     h = body.rest_heads
     W, p = body.forward_kinematics(frame_rotations(body, k, "L", h), h)
@@ -104,6 +107,7 @@ def test_keyframe_angles_are_realised(body):
 
 def test_motion_sampling_is_deterministic_and_varied(body):
     from augment.human.motion import MOTIONS, sample_motion
+
     for name in MOTIONS:
         a = sample_motion(name, np.random.default_rng(3), body.num_shape)
         b = sample_motion(name, np.random.default_rng(3), body.num_shape)
@@ -118,6 +122,7 @@ def test_motion_sampling_is_deterministic_and_varied(body):
 
 def test_smpl_import(body, tmp_path):
     from augment.human.motion import load_smpl_sequence, smpl_to_rotations
+
     pose = np.zeros((3, 72))
     pose[1, 18 * 3 + 1] = -1.2  # left elbow (SMPL joint 18) bent about y
     np.savez(tmp_path / "seq.npz", pose=pose)
@@ -150,10 +155,12 @@ def test_smpl_import(body, tmp_path):
 def test_texture_regions(body):
     from augment.human.asset import REGION_INDEX
     from augment.human.texture import sample_texture
+
     t1, d1 = sample_texture(body, np.random.default_rng(0), 128)
     t2, _ = sample_texture(body, np.random.default_rng(0), 128)
     assert t1.shape == (128, 128, 3) and np.array_equal(t1, t2) and 0 <= t1.min() and t1.max() <= 1
     import cv2
+
     region = cv2.resize(body.uv_region, (128, 128), interpolation=cv2.INTER_NEAREST)
     skin = t1[region == REGION_INDEX["skin"]]
     assert np.ptp(skin, axis=0).max() < 1e-6  # one skin tone

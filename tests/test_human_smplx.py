@@ -14,8 +14,14 @@ import pickle
 import numpy as np
 import pytest
 
-from augment.human.smplx_adapter import (SMPLX_FACE_VERTICES, SMPLX_JOINTS, SMPLX_PARENTS, SMPLXModelError,
-                                         build_smplx_asset, load_smplx_arrays)
+from augment.human.smplx_adapter import (
+    SMPLX_FACE_VERTICES,
+    SMPLX_JOINTS,
+    SMPLX_PARENTS,
+    SMPLXModelError,
+    build_smplx_asset,
+    load_smplx_arrays,
+)
 
 V_SMPLX = 10475
 J = len(SMPLX_JOINTS)
@@ -24,12 +30,25 @@ J = len(SMPLX_JOINTS)
 def _joint_positions() -> np.ndarray:
     """(55, 3) T-pose joints (x = the body's left, y = up, z = forward, metres), left side first."""
     left = {
-        "hip": (0.09, -0.08, 0.0), "knee": (0.10, -0.48, 0.0), "ankle": (0.10, -0.88, -0.03),
-        "foot": (0.11, -0.93, 0.10), "collar": (0.07, 0.44, 0.0), "shoulder": (0.17, 0.45, -0.01),
-        "elbow": (0.43, 0.45, -0.01), "wrist": (0.68, 0.45, -0.01), "eye_smplhf": (0.03, 0.68, 0.08),
+        "hip": (0.09, -0.08, 0.0),
+        "knee": (0.10, -0.48, 0.0),
+        "ankle": (0.10, -0.88, -0.03),
+        "foot": (0.11, -0.93, 0.10),
+        "collar": (0.07, 0.44, 0.0),
+        "shoulder": (0.17, 0.45, -0.01),
+        "elbow": (0.43, 0.45, -0.01),
+        "wrist": (0.68, 0.45, -0.01),
+        "eye_smplhf": (0.03, 0.68, 0.08),
     }
-    mid = {"pelvis": (0, 0, 0), "spine1": (0, 0.10, -0.01), "spine2": (0, 0.23, -0.01), "spine3": (0, 0.30, 0),
-           "neck": (0, 0.52, -0.01), "head": (0, 0.62, 0.02), "jaw": (0, 0.60, 0.05)}
+    mid = {
+        "pelvis": (0, 0, 0),
+        "spine1": (0, 0.10, -0.01),
+        "spine2": (0, 0.23, -0.01),
+        "spine3": (0, 0.30, 0),
+        "neck": (0, 0.52, -0.01),
+        "head": (0, 0.62, 0.02),
+        "jaw": (0, 0.60, 0.05),
+    }
     finger_z = {"index": 0.025, "middle": 0.005, "ring": -0.015, "pinky": -0.035}
     pos = np.zeros((J, 3))
     for i, name in enumerate(SMPLX_JOINTS):
@@ -57,8 +76,13 @@ def fake_smplx(rng: np.random.Generator, n_shape: int = 20) -> dict[str, np.ndar
     children = {j: [c for c in range(J) if parents[c] == j] for j in range(J)}
     owner = np.arange(V_SMPLX) % J  # cluster (bone) of each vertex
     head = SMPLX_JOINTS.index("head")
-    face_pos = {"nose": (0, 0.66, 0.11), "left_eye": (0.03, 0.69, 0.09), "right_eye": (-0.03, 0.69, 0.09),
-                "left_ear": (0.075, 0.67, 0.0), "right_ear": (-0.075, 0.67, 0.0)}
+    face_pos = {
+        "nose": (0, 0.66, 0.11),
+        "left_eye": (0.03, 0.69, 0.09),
+        "right_eye": (-0.03, 0.69, 0.09),
+        "left_ear": (0.075, 0.67, 0.0),
+        "right_ear": (-0.075, 0.67, 0.0),
+    }
     v = np.zeros((V_SMPLX, 3))
     for j in range(J):
         ids = np.nonzero(owner == j)[0]
@@ -76,7 +100,7 @@ def fake_smplx(rng: np.random.Generator, n_shape: int = 20) -> dict[str, np.ndar
     free = [i for i in range(V_SMPLX) if i not in taken]
     d = 0.01
     for j in range(J):
-        ids = free[4 * j: 4 * j + 4]
+        ids = free[4 * j : 4 * j + 4]
         v[ids] = joints[j] + np.array([[d, 0, 0], [-d, 0, 0], [0, 0, d], [0, 0, -d]])
         owner[ids] = max(parents[j], 0)
         J_reg[j, ids] = 0.25
@@ -104,8 +128,15 @@ def fake_smplx(rng: np.random.Generator, n_shape: int = 20) -> dict[str, np.ndar
     shapedirs = rng.normal(0.0, 0.005, (V_SMPLX, 3, n_shape))
     shapedirs[:, 1, 0] = 0.03 * v[:, 1]  # component 0 scales the height
     kintree = np.stack([np.where(parents < 0, 4294967295, parents), np.arange(J)]).astype(np.uint32)
-    return {"v_template": v, "f": faces.astype(np.uint32), "shapedirs": shapedirs, "J_regressor": J_reg,
-            "kintree_table": kintree, "weights": weights, "posedirs": np.zeros((V_SMPLX, 3, 4))}
+    return {
+        "v_template": v,
+        "f": faces.astype(np.uint32),
+        "shapedirs": shapedirs,
+        "J_regressor": J_reg,
+        "kintree_table": kintree,
+        "weights": weights,
+        "posedirs": np.zeros((V_SMPLX, 3, 4)),
+    }
 
 
 @pytest.fixture(scope="module")
@@ -120,6 +151,7 @@ def fake(tmp_path_factory):
 @pytest.fixture(scope="module")
 def body(fake, tmp_path_factory):
     from augment.human.body import BodyModel
+
     _, path = fake
     out = build_smplx_asset(path, tmp_path_factory.mktemp("asset") / "smplx_body.npz", verbose=False)
     return BodyModel(out)
@@ -128,8 +160,23 @@ def body(fake, tmp_path_factory):
 def test_converted_asset_loads_with_anny_names(body, fake):
     d, _ = fake
     assert body.num_bones == J and len(body.rest_vertices) == V_SMPLX
-    for name in ("root", "spine04", "spine03", "spine01", "neck01", "head", "upperarm01.L", "lowerarm01.R",
-                 "wrist.L", "finger3-1.R", "upperleg01.L", "lowerleg01.R", "foot.L", "clavicle.R", "eye.L"):
+    for name in (
+        "root",
+        "spine04",
+        "spine03",
+        "spine01",
+        "neck01",
+        "head",
+        "upperarm01.L",
+        "lowerarm01.R",
+        "wrist.L",
+        "finger3-1.R",
+        "upperleg01.L",
+        "lowerleg01.R",
+        "foot.L",
+        "clavicle.R",
+        "eye.L",
+    ):
         body.bone(name)
     assert body.bone("lowerarm01.L") == SMPLX_JOINTS.index("left_elbow")
     assert body.parents[body.bone("finger3-1.L")] == body.bone("wrist.L")
@@ -147,13 +194,15 @@ def test_converted_asset_loads_with_anny_names(body, fake):
     assert uvc.min() >= 0.0 and uvc.max() <= 1.0
     T = body.uv_region.shape[0]
     cent = uvc.mean(1)
-    texel = body.uv_region[np.clip(((1 - cent[:, 1]) * T).astype(int), 0, T - 1),
-                           np.clip((cent[:, 0] * T).astype(int), 0, T - 1)]
+    texel = body.uv_region[
+        np.clip(((1 - cent[:, 1]) * T).astype(int), 0, T - 1), np.clip((cent[:, 0] * T).astype(int), 0, T - 1)
+    ]
     assert np.mean(texel == body.face_region) == 1.0
 
 
 def test_rest_keypoints_and_posed_keypoints_follow_the_joints(body, fake):
     from augment.human.body import rotvec_to_matrix
+
     d, _ = fake
     posed = body.pose(body.identity_pose())
     assert np.abs(posed.vertices - body.rest_vertices).max() < 1e-9
@@ -161,8 +210,20 @@ def test_rest_keypoints_and_posed_keypoints_follow_the_joints(body, fake):
     v = d["v_template"]
     for k, name in enumerate(("nose", "left_eye", "right_eye", "left_ear", "right_ear")):
         np.testing.assert_allclose(kp[k], v[SMPLX_FACE_VERTICES[name]], atol=1e-6)
-    joints = ("left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist",
-              "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle")
+    joints = (
+        "left_shoulder",
+        "right_shoulder",
+        "left_elbow",
+        "right_elbow",
+        "left_wrist",
+        "right_wrist",
+        "left_hip",
+        "right_hip",
+        "left_knee",
+        "right_knee",
+        "left_ankle",
+        "right_ankle",
+    )
     np.testing.assert_allclose(kp[5:], body.rest_heads[[SMPLX_JOINTS.index(j) for j in joints]], atol=1e-6)
     assert kp[0, 1] > kp[5, 1] > kp[11, 1] > kp[13, 1] > kp[15, 1] and kp[5, 0] > 0 > kp[6, 0]
     # Posed: the regressor's vertices ride on the parent bones, so keypoints are the posed joints exactly;
@@ -172,8 +233,7 @@ def test_rest_keypoints_and_posed_keypoints_follow_the_joints(body, fake):
     D[body.bone("upperarm01.L")] = rotvec_to_matrix([0.0, 0.0, -1.2])
     D[body.bone("lowerleg01.R")] = rotvec_to_matrix([0.8, 0.0, 0.0])
     posed = body.pose(D, translation=np.array([0.3, 0.0, -0.2]))
-    np.testing.assert_allclose(posed.keypoints[5:], posed.joints[[SMPLX_JOINTS.index(j) for j in joints]],
-                               atol=1e-9)
+    np.testing.assert_allclose(posed.keypoints[5:], posed.joints[[SMPLX_JOINTS.index(j) for j in joints]], atol=1e-9)
     hj = body.bone("head")
     nose = posed.world_rotations[hj] @ (v[SMPLX_FACE_VERTICES["nose"]] - body.rest_heads[hj]) + posed.joints[hj]
     np.testing.assert_allclose(posed.keypoints[0], nose, atol=1e-6)
@@ -182,6 +242,7 @@ def test_rest_keypoints_and_posed_keypoints_follow_the_joints(body, fake):
 def test_elbow_rotation_moves_exactly_the_forearm_side(body, fake):
     """LBS of one joint rotation against the fake model's dense weights, computed independently."""
     from augment.human.body import rotvec_to_matrix
+
     d, _ = fake
     e = SMPLX_JOINTS.index("left_elbow")
     sub = {e}
@@ -208,6 +269,7 @@ def test_elbow_rotation_moves_exactly_the_forearm_side(body, fake):
 
 def test_top_k_keeps_the_largest_weights(fake, tmp_path):
     from augment.human.body import BodyModel
+
     d, path = fake
     b = BodyModel(build_smplx_asset(path, tmp_path / "k2.npz", top_k=2, verbose=False))
     i = np.nonzero((d["weights"] > 0).sum(1) == 3)[0][0]
@@ -218,6 +280,7 @@ def test_top_k_keeps_the_largest_weights(fake, tmp_path):
 def test_motion_frames_and_smpl_import_pose_the_smplx_body(body):
     from augment.human.body import rotvec_to_matrix
     from augment.human.motion import Keyframe, frame_rotations, sample_motion, smpl_to_rotations, SMPL_TO_BODY
+
     rng = np.random.default_rng(1)
     for name in ("get_in", "get_out", "place_luggage", "repair_engine"):
         s = sample_motion(name, rng, body.num_shape)
@@ -249,6 +312,7 @@ def test_motion_frames_and_smpl_import_pose_the_smplx_body(body):
 
 def test_pkl_and_vt_ft_are_read(fake, tmp_path):
     from augment.human.body import BodyModel
+
     d, _ = fake
     dd = dict(d)
     v = d["v_template"]
@@ -286,9 +350,17 @@ def test_bad_input_names_file_and_key(fake, tmp_path):
         load_smplx_arrays(evil)
     small = tmp_path / "small.npz"
     keep = np.arange(5000)
-    np.savez(small, **{**d, "v_template": d["v_template"][keep], "weights": d["weights"][keep],
-                       "J_regressor": d["J_regressor"][:, keep], "shapedirs": d["shapedirs"][keep],
-                       "f": d["f"][np.all(d["f"] < 5000, axis=1)]})
+    np.savez(
+        small,
+        **{
+            **d,
+            "v_template": d["v_template"][keep],
+            "weights": d["weights"][keep],
+            "J_regressor": d["J_regressor"][:, keep],
+            "shapedirs": d["shapedirs"][keep],
+            "f": d["f"][np.all(d["f"] < 5000, axis=1)],
+        },
+    )
     with pytest.raises(SMPLXModelError, match=r"small\.npz: keypoint 'nose' is vertex 9120"):
         build_smplx_asset(small, tmp_path / "x.npz", verbose=False)
     assert not (tmp_path / "x.npz").exists()
@@ -297,6 +369,7 @@ def test_bad_input_names_file_and_key(fake, tmp_path):
 def test_cli_build_and_body_selection(fake, tmp_path, monkeypatch, capsys):
     from augment.human.asset import default_asset_path, ensure_asset, main
     from augment.human.body import BodyModel
+
     _, path = fake
     monkeypatch.delenv("VUSNET_HUMAN_ASSET", raising=False)
     monkeypatch.setenv("VUSNET_OUTPUTS", str(tmp_path))

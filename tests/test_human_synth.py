@@ -14,14 +14,20 @@ import pytest
 from scipy import ndimage
 
 FIXTURE = Path(__file__).parent / "fixtures" / "human_parts_xiandai-suonata.json"
-CASES = [("door_fl", "get_in", 0), ("door_fl", "get_out", 1), ("trunk", "place_luggage", 2),
-         ("trunk", "remove_luggage", 2), ("bonnet", "repair_engine", 3)]
+CASES = [
+    ("door_fl", "get_in", 0),
+    ("door_fl", "get_out", 1),
+    ("trunk", "place_luggage", 2),
+    ("trunk", "remove_luggage", 2),
+    ("bonnet", "repair_engine", 3),
+]
 
 
 @pytest.fixture(scope="module")
 def scene_parts(apollo_shared):
     from augment.parts import load_parts
     from datamodules.apollocar3d import load_car_model
+
     model = load_car_model(apollo_shared / "car_models_json" / "xiandai-suonata.json")
     return model, load_parts(FIXTURE, len(model.faces))
 
@@ -30,10 +36,15 @@ def _pose(apollo_shared, i):
     from augment.camera import pose_to_rt, rt_to_pose
     from augment.human.body import rotvec_to_matrix
     from datamodules.apollocar3d import load_car_poses
+
     # Real poses: cars 11-15 m ahead, seen from behind-left / behind-right; and one seen from the front
     # (a real pose turned by pi about the car's own up axis: still a real position and tilt).
-    files = [("180116_053953097_Camera_5.json", 9), ("180116_053947113_Camera_5.json", 43),
-             ("180116_053949115_Camera_5.json", 2), ("180116_053947113_Camera_5.json", 43)]
+    files = [
+        ("180116_053953097_Camera_5.json", 9),
+        ("180116_053947113_Camera_5.json", 43),
+        ("180116_053949115_Camera_5.json", 2),
+        ("180116_053947113_Camera_5.json", 43),
+    ]
     f, cid = files[i]
     pose = next(c.pose for c in load_car_poses(apollo_shared / "car_poses" / f) if c.car_id == cid).copy()
     if i == 3:
@@ -50,6 +61,7 @@ def samples(body, scene_parts, apollo_shared):
     from augment.human.synth import HumanConfig, VehicleInScene, add_human
     from augment.shading import EnvMap
     from vusnet.bench.vhi import render_scene
+
     model, parts = scene_parts
     W, H = APOLLO_IMAGE_SIZE[0] // 2, APOLLO_IMAGE_SIZE[1] // 2
     K = scale_intrinsics(APOLLO_CAMERA_5, APOLLO_IMAGE_SIZE, (W, H))
@@ -59,13 +71,36 @@ def samples(body, scene_parts, apollo_shared):
         pose = _pose(apollo_shared, pi)
         R, t = pose_to_rt(pose)
         angle = np.deg2rad(60.0)
-        image, depth, car_mask = render_scene(model, parts, part, angle, pose, K, (W, H), env,
-                                              np.random.default_rng(0))
+        image, depth, car_mask = render_scene(model, parts, part, angle, pose, K, (W, H), env, np.random.default_rng(0))
         car = VehicleInScene(model.name, model.vertices, model.faces, R, t, parts, annotation_id=7)
-        res = add_human(image, depth, K, car, part, angle, env, np.random.default_rng(11), HumanConfig(),
-                        motion=motion, car_mask=car_mask, body=body)
-        out.append(dict(part=part, motion=motion, angle=angle, image=image, depth=depth, car_mask=car_mask,
-                        K=K, car=car, res=res, env=env))
+        res = add_human(
+            image,
+            depth,
+            K,
+            car,
+            part,
+            angle,
+            env,
+            np.random.default_rng(11),
+            HumanConfig(),
+            motion=motion,
+            car_mask=car_mask,
+            body=body,
+        )
+        out.append(
+            dict(
+                part=part,
+                motion=motion,
+                angle=angle,
+                image=image,
+                depth=depth,
+                car_mask=car_mask,
+                K=K,
+                car=car,
+                res=res,
+                env=env,
+            )
+        )
     return out
 
 
@@ -90,7 +125,7 @@ def test_person_is_drawn_where_visible(samples):
     # Pixels outside the person, the luggage and the contact-shadow window are untouched.
     x0, y0, w, h = (int(v) for v in door.bbox)
     far = np.ones(door.person_mask.shape, bool)
-    far[max(0, y0 - 5): y0 + int(1.3 * h), max(0, x0 - h): x0 + w + h] = False
+    far[max(0, y0 - 5) : y0 + int(1.3 * h), max(0, x0 - h) : x0 + w + h] = False
     assert np.array_equal(door.image[far], samples[0]["image"][far])
 
 
@@ -135,6 +170,7 @@ def test_hand_reaches_its_target_on_the_part(samples, body):
             assert np.linalg.norm(hand - tgt, axis=1).min() < 0.05
         # The primary target lies on the part or within reach of it (the door edge, lid/lip, engine bay).
         from augment.camera import rotate_about_hinge
+
         p = s["car"].parts.parts[s["part"]]
         vid = np.unique(s["car"].faces[p.faces])
         opened = rotate_about_hinge(s["car"].vertices[vid], p.hinge.origin, p.hinge.direction, s["angle"])
@@ -148,6 +184,7 @@ def _solid(vertices, faces, voxel):
     """The closed car's solid at a finer voxel size than the collider's: surface voxels, then every voxel
     with surface on both sides along at least two axes (the car meshes are open, hole filling leaks)."""
     from augment.human.placement import sample_surface
+
     lo = vertices.min(0) - 2 * voxel
     shape = np.ceil((vertices.max(0) + 2 * voxel - lo) / voxel).astype(int) + 1
     pts, _ = sample_surface(vertices, faces, voxel / 2)
@@ -166,6 +203,7 @@ def test_no_car_human_interpenetration(samples, body):
 
     from augment.camera import rotate_about_hinge
     from augment.human.placement import sample_surface
+
     car = samples[0]["car"]
     depth, lo = _solid(car.vertices, car.faces, 0.02)
     for s in samples:
@@ -194,6 +232,7 @@ def test_no_car_human_interpenetration(samples, body):
 
 def test_collider_flags_points_inside_the_car(scene_parts):
     from augment.human.placement import CarCollider
+
     model, parts = scene_parts
     p = parts.parts["door_fl"]
     col = CarCollider(model.vertices, model.faces, p.faces, p.hinge.origin, p.hinge.direction)
@@ -205,13 +244,47 @@ def test_collider_flags_points_inside_the_car(scene_parts):
 
 def test_same_seed_same_sample(samples, body):
     from augment.human.synth import HumanConfig, add_human
+
     s = samples[2]
-    a = add_human(s["image"], s["depth"], s["K"], s["car"], s["part"], s["angle"], s["env"],
-                  np.random.default_rng(5), HumanConfig(), car_mask=s["car_mask"], body=body)
-    b = add_human(s["image"], s["depth"], s["K"], s["car"], s["part"], s["angle"], s["env"],
-                  np.random.default_rng(5), HumanConfig(), car_mask=s["car_mask"], body=body)
-    c = add_human(s["image"], s["depth"], s["K"], s["car"], s["part"], s["angle"], s["env"],
-                  np.random.default_rng(6), HumanConfig(), car_mask=s["car_mask"], body=body)
+    a = add_human(
+        s["image"],
+        s["depth"],
+        s["K"],
+        s["car"],
+        s["part"],
+        s["angle"],
+        s["env"],
+        np.random.default_rng(5),
+        HumanConfig(),
+        car_mask=s["car_mask"],
+        body=body,
+    )
+    b = add_human(
+        s["image"],
+        s["depth"],
+        s["K"],
+        s["car"],
+        s["part"],
+        s["angle"],
+        s["env"],
+        np.random.default_rng(5),
+        HumanConfig(),
+        car_mask=s["car_mask"],
+        body=body,
+    )
+    c = add_human(
+        s["image"],
+        s["depth"],
+        s["K"],
+        s["car"],
+        s["part"],
+        s["angle"],
+        s["env"],
+        np.random.default_rng(6),
+        HumanConfig(),
+        car_mask=s["car_mask"],
+        body=body,
+    )
     assert np.array_equal(a.image, b.image) and np.array_equal(a.keypoints, b.keypoints)
     assert a.interaction == b.interaction and a.bbox == b.bbox
     assert not np.array_equal(a.image, c.image)
@@ -219,10 +292,21 @@ def test_same_seed_same_sample(samples, body):
 
 def test_wrong_part_or_motion_is_refused(samples, body):
     from augment.human.synth import add_human
+
     s = samples[0]
     with pytest.raises(ValueError, match="does not apply to part"):
-        add_human(s["image"], s["depth"], s["K"], s["car"], "door_fl", s["angle"], None,
-                  np.random.default_rng(0), motion="repair_engine", body=body)
+        add_human(
+            s["image"],
+            s["depth"],
+            s["K"],
+            s["car"],
+            "door_fl",
+            s["angle"],
+            None,
+            np.random.default_rng(0),
+            motion="repair_engine",
+            body=body,
+        )
 
 
 # ------------------------------------------------------------------ on-the-fly editing (augment=vus_vhi)
@@ -231,6 +315,7 @@ class _Scenes:
 
     def __init__(self, apollo_shared, size, files):
         from vusnet.bench.augment import FIXTURE_PARTS, build_scene, load_real
+
         self.models, poses = load_real(apollo_shared / "car_models_json", FIXTURE_PARTS, apollo_shared / "car_poses")
         self.poses = [poses[i] for i in files]
         self.size, self.build = size, build_scene
@@ -246,13 +331,22 @@ class _Scenes:
 def vhi_dataset(apollo_shared, body):
     from augment.edit import EditConfig
     from datamodules.augmented import AugmentedDataset
-    cfg = EditConfig(p_edit=1.0, parts=("door_fl", "door_fr", "door_bl", "door_br", "trunk", "bonnet"),
-                     p_movable=1.0, p_lights=0.0, p_human=1.0, max_humans=2, min_area=800)
+
+    cfg = EditConfig(
+        p_edit=1.0,
+        parts=("door_fl", "door_fr", "door_bl", "door_br", "trunk", "bonnet"),
+        p_movable=1.0,
+        p_lights=0.0,
+        p_human=1.0,
+        max_humans=2,
+        min_area=800,
+    )
     return AugmentedDataset(_Scenes(apollo_shared, (846, 677), [0, 3, 7]), edit=cfg, seed=3)
 
 
 def test_edit_adds_people_with_labels(vhi_dataset):
     from augment.vocab import CATEGORY_PERSON, PART_OPEN_STATE, STATE_INDEX
+
     people = 0
     for i in range(len(vhi_dataset)):
         s = vhi_dataset.sample(0, i)
@@ -286,6 +380,7 @@ def test_vus_vhi_config_composes():
     from augment.edit import EditConfig
     from omegaconf import OmegaConf
     from vusnet.paths import CONF_DIR
+
     with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
         cfg = compose("train", overrides=["augment=vus_vhi"])
     edit = EditConfig.from_dict(OmegaConf.to_container(cfg.augment.edit, resolve=True))
@@ -300,8 +395,18 @@ def test_synthetic_test_split_with_people(tmp_path, body):
 
     from datamodules.synthetic import build_world
     from datamodules.vus_coco import decode_segmentation
-    out = build_world(tmp_path / "w", progress=False, num_images=1, num_test_images=3, resolution=(640, 512),
-                      uncommon_fraction=1.0, people_fraction=1.0, workers=1, seed=1)
+
+    out = build_world(
+        tmp_path / "w",
+        progress=False,
+        num_images=1,
+        num_test_images=3,
+        resolution=(640, 512),
+        uncommon_fraction=1.0,
+        people_fraction=1.0,
+        workers=1,
+        seed=1,
+    )
     doc = json.loads((out / "vus_test.json").read_text())
     COCO(str(out / "vus_test.json"))  # pycocotools loads it as is
     anns = {a["id"]: a for a in doc["annotations"]}
@@ -324,6 +429,7 @@ def test_world_without_people_keeps_its_cache_key():
     from dataclasses import asdict
 
     from datamodules.synthetic.world import WORLD_FORMAT_VERSION, WorldSettings
+
     s = WorldSettings()
     d = asdict(s)
     for k in ("workers", "people_fraction", "max_people"):

@@ -32,15 +32,26 @@ def make_target(boxes, labels, states=None, parts=None):
     for j, pb in (parts or {}).items():
         part_masks[j] = box_mask(pb)
     st = torch.zeros(n, 12) if states is None else torch.tensor(states, dtype=torch.float32)
-    return {"boxes": boxes, "labels": torch.tensor(labels, dtype=torch.int64), "masks": masks,
-            "part_masks": part_masks, "states": st, "image_id": 0}
+    return {
+        "boxes": boxes,
+        "labels": torch.tensor(labels, dtype=torch.int64),
+        "masks": masks,
+        "part_masks": part_masks,
+        "states": st,
+        "image_id": 0,
+    }
 
 
 def make_pred(boxes, labels, scores, states=None, parts=None):
     t = make_target(boxes, labels, states, parts)
-    return {"boxes": t["boxes"], "labels": t["labels"], "scores": torch.tensor(scores, dtype=torch.float32),
-            "masks": t["masks"][:, None].float() * 0.9, "part_masks": t["part_masks"][:, None].float() * 0.9,
-            "states": t["states"]}
+    return {
+        "boxes": t["boxes"],
+        "labels": t["labels"],
+        "scores": torch.tensor(scores, dtype=torch.float32),
+        "masks": t["masks"][:, None].float() * 0.9,
+        "part_masks": t["part_masks"][:, None].float() * 0.9,
+        "states": t["states"],
+    }
 
 
 def test_hand_computed_ap():
@@ -81,7 +92,9 @@ def _random_case(seed: int, n_images: int = 6):
         src = boxes[rng.integers(0, n, size=m)] + jitter
         src[:, 2:] = np.maximum(src[:, 2:], src[:, :2] + 2)
         src = np.clip(src, 0, [W, H, W, H]).round()
-        preds.append(make_pred(src.tolist(), rng.integers(1, 3, size=m).tolist(), rng.uniform(0, 1, m).round(3).tolist()))
+        preds.append(
+            make_pred(src.tolist(), rng.integers(1, 3, size=m).tolist(), rng.uniform(0, 1, m).round(3).tolist())
+        )
     return preds, targets
 
 
@@ -96,8 +109,17 @@ def _pycocotools_reference(preds, targets, iou_type):
             if lab not in (1, 2):
                 continue
             rle = mu.encode(np.asfortranarray(m))
-            anns.append({"id": len(anns) + 1, "image_id": i + 1, "category_id": lab, "iscrowd": 0,
-                         "bbox": [b[0], b[1], b[2] - b[0], b[3] - b[1]], "area": float(m.sum()), "segmentation": rle})
+            anns.append(
+                {
+                    "id": len(anns) + 1,
+                    "image_id": i + 1,
+                    "category_id": lab,
+                    "iscrowd": 0,
+                    "bbox": [b[0], b[1], b[2] - b[0], b[3] - b[1]],
+                    "area": float(m.sum()),
+                    "segmentation": rle,
+                }
+            )
         for b, lab, s, m in zip(p["boxes"].tolist(), p["labels"].tolist(), p["scores"].tolist(), p["masks"].numpy()):
             d = {"image_id": i + 1, "category_id": lab, "score": s}
             if iou_type == "bbox":
@@ -107,8 +129,11 @@ def _pycocotools_reference(preds, targets, iou_type):
             dets.append(d)
     with contextlib.redirect_stdout(io.StringIO()):
         gt = COCO()
-        gt.dataset = {"images": images, "annotations": anns,
-                      "categories": [{"id": 1, "name": "car"}, {"id": 2, "name": "car_uncommon"}]}
+        gt.dataset = {
+            "images": images,
+            "annotations": anns,
+            "categories": [{"id": 1, "name": "car"}, {"id": 2, "name": "car_uncommon"}],
+        }
         gt.createIndex()
         ev = COCOeval(gt, gt.loadRes(dets), iou_type)
         ev.evaluate()
@@ -135,9 +160,12 @@ def test_equals_pycocotools(seed):
 def test_backends_agree(seed):
     pytest.importorskip("faster_coco_eval")
     preds, targets = _random_case(seed, n_images=8)
+
     def left_halves(boxes):  # part masks: the left half of each box
-        return torch.stack([box_mask([b[0], b[1], (b[0] + b[2]) / 2, b[3]]) for b in boxes.tolist()] or
-                           [torch.zeros(0, H, W, dtype=torch.uint8)]).reshape(-1, H, W)
+        return torch.stack(
+            [box_mask([b[0], b[1], (b[0] + b[2]) / 2, b[3]]) for b in boxes.tolist()]
+            or [torch.zeros(0, H, W, dtype=torch.uint8)]
+        ).reshape(-1, H, W)
 
     for p, t in zip(preds, targets):
         t["part_masks"] = left_halves(t["boxes"])

@@ -17,9 +17,16 @@ from vusnet.models import LOSS_NAMES
 from vusnet.models.toy import toy_batch
 from vusnet.paths import CONF_DIR
 
-TINY = ["model.model.backbone=resnet18", "model.model.min_size=96", "model.model.max_size=128",
-        "model.model.rpn_post_nms_top_n_train=200", "model.model.box_batch_size_per_image=64",
-        "model.warmup_iters=2", "model.train_image_every_n_steps=1", "model.val_images=1"]
+TINY = [
+    "model.model.backbone=resnet18",
+    "model.model.min_size=96",
+    "model.model.max_size=128",
+    "model.model.rpn_post_nms_top_n_train=200",
+    "model.model.box_batch_size_per_image=64",
+    "model.warmup_iters=2",
+    "model.train_image_every_n_steps=1",
+    "model.val_images=1",
+]
 
 
 def compose_model(name: str, overrides=()):
@@ -50,16 +57,32 @@ def test_fit_logs_losses_metrics_images_and_reloads(tmp_path):
         warnings.simplefilter("ignore")
         module = instantiate(compose_model("vus_light", TINY))
         logger = TensorBoardLogger(tmp_path, name="tb")
-        trainer = L.Trainer(max_steps=2, limit_val_batches=1, num_sanity_val_steps=0, logger=logger,
-                            default_root_dir=tmp_path, enable_progress_bar=False, accelerator="cpu",
-                            enable_model_summary=False, log_every_n_steps=1)
+        trainer = L.Trainer(
+            max_steps=2,
+            limit_val_batches=1,
+            num_sanity_val_steps=0,
+            logger=logger,
+            default_root_dir=tmp_path,
+            enable_progress_bar=False,
+            accelerator="cpu",
+            enable_model_summary=False,
+            log_every_n_steps=1,
+        )
         trainer.fit(module, train_dataloaders=_loader(2), val_dataloaders=_loader(1))
     logged = trainer.logged_metrics
     for k in LOSS_NAMES:
         assert f"train/{k}_step" in logged or f"train/{k}" in logged, k
     assert "train/lr" in logged and "train/loss_step" in logged
-    for k in ("val/bbox_map", "val/segm_map", "val/part_map", "val/state_match", "val/bbox_max_iou",
-              "val/segm_max_iou", "val/bbox_map_car_uncommon", "val/segm_map_car_uncommon"):
+    for k in (
+        "val/bbox_map",
+        "val/segm_map",
+        "val/part_map",
+        "val/state_match",
+        "val/bbox_max_iou",
+        "val/segm_max_iou",
+        "val/bbox_map_car_uncommon",
+        "val/segm_map_car_uncommon",
+    ):
         assert k in logged, k
     assert module.val_metrics["val/state_recall"] >= 0
     # Frozen backbones stayed frozen through Lightning's train()/eval() switches.
@@ -88,8 +111,12 @@ def test_fit_logs_losses_metrics_images_and_reloads(tmp_path):
 def test_lr_schedule_warmup_then_step_decay():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        module = VUSLitModule(dict(backbone="resnet18", backbones="single_frozen", min_size=64, max_size=64),
-                              warmup_iters=4, warmup_factor=0.25, lr_step_epochs=2)
+        module = VUSLitModule(
+            dict(backbone="resnet18", backbones="single_frozen", min_size=64, max_size=64),
+            warmup_iters=4,
+            warmup_factor=0.25,
+            lr_step_epochs=2,
+        )
     [opt], scheds = module.configure_optimizers()
     warm, decay = scheds[0]["scheduler"], scheds[1]["scheduler"]
     assert scheds[0]["interval"] == "step" and scheds[1]["interval"] == "epoch"
@@ -111,8 +138,15 @@ def test_lr_schedule_warmup_then_step_decay():
 
 def test_hyperparameters_from_hydra_load_with_weights_only(tmp_path):
     """Hydra hands ListConfig/DictConfig values; checkpoints must still load with weights_only=True."""
-    cfg = compose_model("vus_cpu", ["model.model.backbone=mobilenet_v3", "model.model.min_size=64",
-                                    "model.model.max_size=64", "model.lr_milestones=[1,2]"])
+    cfg = compose_model(
+        "vus_cpu",
+        [
+            "model.model.backbone=mobilenet_v3",
+            "model.model.min_size=64",
+            "model.model.max_size=64",
+            "model.lr_milestones=[1,2]",
+        ],
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         module = instantiate(cfg)

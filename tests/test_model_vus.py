@@ -26,8 +26,15 @@ def tiny_batch(n_images: int = 2, seed: int = 0):
 
 def light_model(**kw) -> VUSMaskRCNN:
     torch.manual_seed(0)
-    args = dict(backbone="resnet18", min_size=96, max_size=128, rpn_post_nms_top_n_train=200,
-                rpn_pre_nms_top_n_train=400, box_batch_size_per_image=64, rpn_batch_size_per_image=64)
+    args = dict(
+        backbone="resnet18",
+        min_size=96,
+        max_size=128,
+        rpn_post_nms_top_n_train=200,
+        rpn_pre_nms_top_n_train=400,
+        box_batch_size_per_image=64,
+        rpn_batch_size_per_image=64,
+    )
     args.update(kw)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -53,7 +60,9 @@ def test_forward_backward_every_head(kw):
     assert state_fc.weight.grad is not None and state_fc.weight.grad.abs().sum() > 0
     part_channel = model.roi_heads.mask_predictor.mask_fcn_logits.weight.grad[3]  # channel K = 3
     assert part_channel.abs().sum() > 0
-    assert model.rpn.head.conv[0][0].weight.shape[1] == (512 if kw["fusion"] == "concat" and "backbones" not in kw else 256)
+    assert model.rpn.head.conv[0][0].weight.shape[1] == (
+        512 if kw["fusion"] == "concat" and "backbones" not in kw else 256
+    )
 
     model.eval()
     with torch.no_grad():
@@ -159,7 +168,9 @@ def test_transform_resizes_part_masks_like_masks_and_pastes_back():
     res = t.postprocess(res, [(48, 64)], [(H, W)])
     assert res[0]["part_masks"].shape == (1, 1, H, W)
     assert torch.equal(res[0]["part_masks"], res[0]["masks"])  # pasted into the doubled box
-    assert float(res[0]["part_masks"][0, 0, :40, :56].mean()) > 0.9 and float(res[0]["part_masks"][0, 0, 60:].sum()) == 0
+    assert (
+        float(res[0]["part_masks"][0, 0, :40, :56].mean()) > 0.9 and float(res[0]["part_masks"][0, 0, 60:].sum()) == 0
+    )
 
 
 def test_persons_and_degenerate_boxes_are_dropped():
@@ -187,7 +198,9 @@ def test_init_from_local_torchvision_and_lightning_files(tmp_path):
                 assert torch.equal(own[k], v), f"{name}.{k} not loaded"
     # Shapes that differ (91-class predictor, 512-channel heads) stay random; the mask head's first conv
     # has 512 inputs with concat fusion, so it is not loaded either.
-    assert not torch.equal(model.roi_heads.box_predictor.cls_score.weight[:3], ref.roi_heads.box_predictor.cls_score.weight[:3])
+    assert not torch.equal(
+        model.roi_heads.box_predictor.cls_score.weight[:3], ref.roi_heads.box_predictor.cls_score.weight[:3]
+    )
 
     # A Lightning checkpoint of our own single-backbone stage initialises the auxiliary backbone.
     stage = light_model(backbones="single_trainable")

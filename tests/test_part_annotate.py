@@ -84,8 +84,13 @@ def test_parts_sit_where_they_belong(annotated):
         assert centre("door_fl")[1] > 0.7 * c[:, 1].max() and centre("door_fr")[1] < 0.7 * c[:, 1].min(), name
         assert centre("door_fl")[0] > centre("door_bl")[0], name
         # bonnet hinge at its windshield (rear) edge, trunk/tailgate hinge at its roof (upper/front) edge
-        off = np.array([0.5 * ((m.vertices @ R.T)[:, 0].min() + (m.vertices @ R.T)[:, 0].max()), 0.0,
-                        (m.vertices @ R.T)[:, 2].min()])
+        off = np.array(
+            [
+                0.5 * ((m.vertices @ R.T)[:, 0].min() + (m.vertices @ R.T)[:, 0].max()),
+                0.0,
+                (m.vertices @ R.T)[:, 2].min(),
+            ]
+        )
         bonnet_h = R @ ann.parts["bonnet"].hinge.origin - off
         trunk_h = R @ ann.parts["trunk"].hinge.origin - off
         assert bonnet_h[0] < centre("bonnet")[0] - 0.2, name
@@ -100,8 +105,9 @@ def test_checks_catch_wrong_annotations(annotated):
     r = check_annotation(bad, m.vertices, m.faces)
     assert not r.passed["opens_outward"] and r.passed["mirror"]
     bad = copy.deepcopy(ann)
-    bad.parts["door_fl"].hinge = Hinge(origin=h.origin + 0.2 * bad.frame["up"] + 0.2 * bad.frame["front"],
-                                       direction=h.direction)
+    bad.parts["door_fl"].hinge = Hinge(
+        origin=h.origin + 0.2 * bad.frame["up"] + 0.2 * bad.frame["front"], direction=h.direction
+    )
     assert not check_annotation(bad, m.vertices, m.faces).passed["hinge_on_boundary"]
     bad = copy.deepcopy(ann)
     bad.parts["door_fl"], bad.parts["door_fr"] = bad.parts["door_fr"], bad.parts["door_fl"]
@@ -139,8 +145,9 @@ def test_cli_annotate_check_show(real_models, apollo_shared, tmp_path, capsys):
     from vusnet.cli.parts import main
 
     f = apollo_shared / "car_models_json" / "xiandai-suonata.json"
-    (tmp_path / "xiandai-suonata.override.json").write_text(json.dumps(
-        {"format": "vusnet-parts-override/1", "parts": {"door_bl": {"angle_range_deg": [0, 50]}}}))
+    (tmp_path / "xiandai-suonata.override.json").write_text(
+        json.dumps({"format": "vusnet-parts-override/1", "parts": {"door_bl": {"angle_range_deg": [0, 50]}}})
+    )
     with pytest.raises(SystemExit) as e:
         main(["annotate", f"models_dir={f}", f"out={tmp_path}"])
     assert e.value.code == 0
@@ -153,7 +160,12 @@ def test_cli_annotate_check_show(real_models, apollo_shared, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         main(["show", f"models_dir={f}", f"parts_dir={tmp_path}", f"out={tmp_path / 's.png'}", "size=96"])
     import cv2
+
     img = cv2.imread(str(tmp_path / "s.png"))
     assert img is not None and img.shape[1] == 96 * 5
-    assert render_sheet([("x", real_models[next(iter(real_models))].vertices,
-                          real_models[next(iter(real_models))].faces, None)], 64).shape[1] == 64 * 5
+    assert (
+        render_sheet(
+            [("x", real_models[next(iter(real_models))].vertices, real_models[next(iter(real_models))].faces, None)], 64
+        ).shape[1]
+        == 64 * 5
+    )

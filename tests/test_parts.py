@@ -7,17 +7,34 @@ import json
 import numpy as np
 import pytest
 
-from augment.parts import (FORMAT, OVERRIDE_FORMAT, PartAnnotationError, apply_override, load_parts, parse_parts,
-                           save_parts)
+from augment.parts import (
+    FORMAT,
+    OVERRIDE_FORMAT,
+    PartAnnotationError,
+    apply_override,
+    load_parts,
+    parse_parts,
+    save_parts,
+)
 
 
 def _doc(**parts):
-    base = {"door_fl": {"kind": "movable", "faces": [0, 1, 2],
-                        "hinge": {"origin": [1, 0, 0], "direction": [0, -1, 0]}, "angle_range_deg": [0, 70]},
-            "headlight_left": {"kind": "semantic", "faces": [5, 6]}}
+    base = {
+        "door_fl": {
+            "kind": "movable",
+            "faces": [0, 1, 2],
+            "hinge": {"origin": [1, 0, 0], "direction": [0, -1, 0]},
+            "angle_range_deg": [0, 70],
+        },
+        "headlight_left": {"kind": "semantic", "faces": [5, 6]},
+    }
     base.update(parts)
-    return {"format": FORMAT, "model": "m", "frame": {"front": [0, 0, 2], "left": [-1, 0, 0], "up": [0, -1, 0]},
-            "parts": {k: v for k, v in base.items() if v is not None}}
+    return {
+        "format": FORMAT,
+        "model": "m",
+        "frame": {"front": [0, 0, 2], "left": [-1, 0, 0], "up": [0, -1, 0]},
+        "parts": {k: v for k, v in base.items() if v is not None},
+    }
 
 
 def test_parse_normalises_frame_and_hinge():
@@ -29,14 +46,17 @@ def test_parse_normalises_frame_and_hinge():
     assert labels[0] == 2 and labels[5] == 6 and labels[9] == -1
 
 
-@pytest.mark.parametrize("edit, match", [
-    ({"wheel": {"faces": [3]}}, "unknown part"),
-    ({"headlight_left": {"faces": [5, 10]}}, "out of range"),
-    ({"headlight_left": {"faces": [2, 7]}}, "also belongs to part 'door_fl'"),
-    ({"door_fl": {"faces": [0], "hinge": {"origin": [0, 0, 0], "direction": [0, 0, 0]}}}, "zero length"),
-    ({"door_fl": {"faces": [0]}}, "hinge: required"),
-    ({"headlight_left": {"faces": []}}, "empty"),
-])
+@pytest.mark.parametrize(
+    "edit, match",
+    [
+        ({"wheel": {"faces": [3]}}, "unknown part"),
+        ({"headlight_left": {"faces": [5, 10]}}, "out of range"),
+        ({"headlight_left": {"faces": [2, 7]}}, "also belongs to part 'door_fl'"),
+        ({"door_fl": {"faces": [0], "hinge": {"origin": [0, 0, 0], "direction": [0, 0, 0]}}}, "zero length"),
+        ({"door_fl": {"faces": [0]}}, "hinge: required"),
+        ({"headlight_left": {"faces": []}}, "empty"),
+    ],
+)
 def test_validation_errors_name_the_field(edit, match):
     with pytest.raises(PartAnnotationError, match=match):
         parse_parts(_doc(**edit), "x.json", num_faces=10)
@@ -53,10 +73,13 @@ def test_save_load_round_trip(tmp_path):
 
 def test_override_edits_parts():
     ann = parse_parts(_doc(), num_faces=10)
-    ov = {"format": OVERRIDE_FORMAT, "parts": {
-        "door_fl": {"remove_faces": [0], "add_faces": [5], "angle_range_deg": [0, 45]},  # 5 leaves the light
-        "bonnet": {"faces": [8, 9], "hinge": {"origin": [0, 0, 1], "direction": [1, 0, 0]}},
-    }}
+    ov = {
+        "format": OVERRIDE_FORMAT,
+        "parts": {
+            "door_fl": {"remove_faces": [0], "add_faces": [5], "angle_range_deg": [0, 45]},  # 5 leaves the light
+            "bonnet": {"faces": [8, 9], "hinge": {"origin": [0, 0, 1], "direction": [1, 0, 0]}},
+        },
+    }
     out = apply_override(ann, ov, "o.json", num_faces=10)
     assert out.parts["door_fl"].faces.tolist() == [1, 2, 5]
     assert out.parts["door_fl"].angle_range_deg == (0.0, 45.0)

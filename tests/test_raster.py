@@ -63,9 +63,19 @@ def test_triangle_crossing_the_near_plane_is_clipped_not_dropped():
 
 def test_degenerate_and_offscreen_faces_are_safe():
     K = cam.intrinsics(100.0, 100.0, 50.0, 50.0)
-    V = np.array([[0.0, 0.0, 5.0], [1.0, 0.0, 5.0], [2.0, 0.0, 5.0],  # collinear
-                  [100.0, 100.0, 5.0], [101.0, 100.0, 5.0], [100.0, 101.0, 5.0],  # off screen
-                  [-50.0, -50.0, 4.0], [50.0, -50.0, 4.0], [0.0, 50.0, 4.0]])  # larger than the image
+    V = np.array(
+        [
+            [0.0, 0.0, 5.0],
+            [1.0, 0.0, 5.0],
+            [2.0, 0.0, 5.0],  # collinear
+            [100.0, 100.0, 5.0],
+            [101.0, 100.0, 5.0],
+            [100.0, 101.0, 5.0],  # off screen
+            [-50.0, -50.0, 4.0],
+            [50.0, -50.0, 4.0],
+            [0.0, 50.0, 4.0],
+        ]
+    )  # larger than the image
     F = np.array([[0, 1, 2], [0, 0, 0], [3, 4, 5], [6, 7, 8]])
     r = rasterize(V, F, K, 100, 100)
     assert set(np.unique(r.face_id)) == {3}

@@ -3,8 +3,7 @@
 import numpy as np
 import pytest
 
-from augment.shading import (EnvMap, directions_to_latlong, latlong_directions, linear_to_srgb, shade,
-                             srgb_to_linear)
+from augment.shading import EnvMap, directions_to_latlong, latlong_directions, linear_to_srgb, shade, srgb_to_linear
 
 
 def _uniform(value=1.0, h=32):
@@ -70,8 +69,9 @@ def test_specular_highlight_and_mirror_reflection():
     lo = shade(n, off_view, albedo=0.1, env=env, specular=0.04, roughness=0.2)
     assert hi.sum() > 3 * lo.sum()
     # A chrome mirror reflects the map: looking down at it we see the sky above.
-    chrome = shade(n, np.array([[0.0, -1.0, 0.0]]), albedo=0.0, env=env, specular=1.0, roughness=0.02,
-                   sun_visibility=0.0)
+    chrome = shade(
+        n, np.array([[0.0, -1.0, 0.0]]), albedo=0.0, env=env, specular=1.0, roughness=0.02, sun_visibility=0.0
+    )
     assert np.allclose(chrome, env.radiance(np.array([[0.0, -1.0, 0.0]])), rtol=0.05)
 
 

@@ -38,7 +38,10 @@ def test_pretraining_stages_feed_the_vus_stage(tmp_path):
     main_cfg = _compose(["experiment=pretrain_main", *SMALL])
     assert main_cfg.augment.edit is None or OmegaConf.select(main_cfg, "augment.edit.p_edit") in (None, 0, 0.0)
     assert (main_cfg.model.model.backbones, main_cfg.model.model.part_head, main_cfg.model.model.state_head) == (
-        "single_trainable", False, "none")
+        "single_trainable",
+        False,
+        "none",
+    )
     aux_cfg = _compose(["experiment=pretrain_aux", "data.root=/nonexistent/coco", *SMALL])
     assert aux_cfg.data.train._target_.endswith("coco_set") and aux_cfg.model.model.num_classes == 81
 
@@ -51,8 +54,9 @@ def test_pretraining_stages_feed_the_vus_stage(tmp_path):
 
     with pytest.raises(Exception, match="VUS_MAIN_WEIGHTS"):
         OmegaConf.to_container(_compose(["experiment=vus", *SMALL]).model, resolve=True)
-    vus_cfg = _compose(["experiment=vus", *SMALL, f"model.model.main_weights={main_ckpt}",
-                        f"model.model.aux_weights={aux_ckpt}"])
+    vus_cfg = _compose(
+        ["experiment=vus", *SMALL, f"model.model.main_weights={main_ckpt}", f"model.model.aux_weights={aux_ckpt}"]
+    )
     vus = instantiate(vus_cfg.model)
     assert vus_cfg.model.model.backbones == "two_frozen"
     for name, src in (("main", main), ("aux", aux)):

@@ -16,8 +16,16 @@ from datamodules.apollocar3d import ApolloCar3DTree, load_car_poses, read_image
 from datamodules.synthetic import build_world, ensure_world, load_pairs
 from datamodules.vus_coco import decode_segmentation
 
-TINY = dict(num_images=4, num_test_images=4, seed=5, resolution=(320, 256), num_models=3, workers=1,
-            uncommon_fraction=0.9, min_area=20)
+TINY = dict(
+    num_images=4,
+    num_test_images=4,
+    seed=5,
+    resolution=(320, 256),
+    num_models=3,
+    workers=1,
+    uncommon_fraction=0.9,
+    min_area=20,
+)
 
 
 @pytest.fixture(scope="module")
@@ -26,8 +34,11 @@ def world(tmp_path_factory):
 
 
 def _tree_digest(root: Path) -> dict:
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
 
 
 def test_tree_round_trips_through_reader(world):
@@ -63,6 +74,7 @@ def _render_instance(world, tree, info_cars, ann, K, H, W):
             p = parts.parts[pname]
             idx = np.unique(model.faces[p.faces])
             from augment.camera import rotate_about_hinge
+
             V[idx] = rotate_about_hinge(V[idx], p.hinge.origin, p.hinge.direction, np.deg2rad(deg))
         rasterize(model_to_camera(V, car.pose), model.faces, K, H, W, out=raster, mesh_id=i)
         face_parts[i] = parts.face_labels(len(model.faces))
@@ -80,6 +92,7 @@ def test_labels_agree_with_pixels(world):
         img = read_image(world / im["file_name"])
         assert img.shape == (H, W, 3)
         from augment.camera import APOLLO_CAMERA_5, APOLLO_IMAGE_SIZE, scale_intrinsics
+
         K = scale_intrinsics(APOLLO_CAMERA_5, APOLLO_IMAGE_SIZE, (W, H))
         anns = {a["car_index"]: a for a in doc["annotations"] if a["image_id"] == im["id"]}
         raster, face_parts = _render_instance(world, tree, sample.cars, anns, K, H, W)
@@ -113,8 +126,9 @@ def test_labels_agree_with_pixels(world):
             if lit and part.any():
                 n_light += 1
                 # lit lamps are bright and warm in the image
-                px = img[part & ~np.isin(face_parts[i][fid],
-                                         [PART_NAMES.index(p) for p in a["opened_parts"]])].astype(float)
+                px = img[part & ~np.isin(face_parts[i][fid], [PART_NAMES.index(p) for p in a["opened_parts"]])].astype(
+                    float
+                )
                 if len(px):
                     assert px[:, 0].mean() > 150
     assert n_uncommon > 0 and n_open > 0
@@ -172,13 +186,23 @@ def test_ensure_world_caches_by_settings(tmp_path):
 
 def test_external_real_models_and_poses(apollo_shared, real_parts_dir, tmp_path):
     # The real models with their automatic part annotations (vusnet-parts annotate).
-    w = build_world(tmp_path / "ext", progress=False, num_images=2, num_test_images=2, seed=0,
-                    resolution=(320, 256), workers=1, uncommon_fraction=1.0,
-                    models_dir=str(apollo_shared / "car_models_json"), parts_dir=str(real_parts_dir),
-                    poses_dir=str(apollo_shared / "car_poses"))
+    w = build_world(
+        tmp_path / "ext",
+        progress=False,
+        num_images=2,
+        num_test_images=2,
+        seed=0,
+        resolution=(320, 256),
+        workers=1,
+        uncommon_fraction=1.0,
+        models_dir=str(apollo_shared / "car_models_json"),
+        parts_dir=str(real_parts_dir),
+        poses_dir=str(apollo_shared / "car_poses"),
+    )
     tree = ApolloCar3DTree(w, "all", strict=True)
-    assert {tree.model_name(c.car_id) for s in tree.samples for c in s.cars} <= \
-        {p.stem for p in (apollo_shared / "car_models_json").glob("*.json")}
+    assert {tree.model_name(c.car_id) for s in tree.samples for c in s.cars} <= {
+        p.stem for p in (apollo_shared / "car_models_json").glob("*.json")
+    }
     # real poses are used as they are
     real = load_car_poses(sorted((apollo_shared / "car_poses").glob("*.json"))[0])
     mine = load_car_poses(w / "car_poses" / "synth_000000_Camera_5.json")
@@ -196,8 +220,19 @@ def test_cli_builds_world_and_preview(tmp_path, capsys):
 
     assert _rewrite_pairs(["resolution=320,256", "seed=3"]) == ["resolution=[320,256]", "seed=3"]
     out = tmp_path / "cli"
-    main([f"out={out}", "num_images=1", "num_test_images=2", "seed=3", "resolution=320,256", "num_models=3",
-          "workers=1", "progress=false", "preview_images=2"])
+    main(
+        [
+            f"out={out}",
+            "num_images=1",
+            "num_test_images=2",
+            "seed=3",
+            "resolution=320,256",
+            "num_models=3",
+            "workers=1",
+            "progress=false",
+            "preview_images=2",
+        ]
+    )
     assert (out / "vus_test.json").is_file() and (out / "preview.png").is_file()
     assert read_image(out / "preview.png").shape[1] == 2 * 846
     assert "synthetic world" in capsys.readouterr().out

@@ -103,15 +103,17 @@ def draw_instances(
         if text:
             (tw, th), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, font_scale, 1)
             tx = max(0, min(x0 + 2, img.shape[1] - tw - 1))  # keep the description inside the image
-            cv2.putText(img, text, (tx, max(y0 - 4, th + 1)), cv2.FONT_HERSHEY_SIMPLEX, font_scale, colour,
-                        1, cv2.LINE_AA)
+            cv2.putText(
+                img, text, (tx, max(y0 - 4, th + 1)), cv2.FONT_HERSHEY_SIMPLEX, font_scale, colour, 1, cv2.LINE_AA
+            )
     return img
 
 
 def draw_target(image, target: dict) -> np.ndarray:
     """Ground-truth overlay of one target in the DataModule contract."""
-    return draw_instances(image, target["boxes"], target["labels"], target.get("masks"), target.get("part_masks"),
-                          target.get("states"))
+    return draw_instances(
+        image, target["boxes"], target["labels"], target.get("masks"), target.get("part_masks"), target.get("states")
+    )
 
 
 def draw_prediction(image, pred: dict, score_thresh: float = 0.5) -> np.ndarray:
@@ -121,5 +123,6 @@ def draw_prediction(image, pred: dict, score_thresh: float = 0.5) -> np.ndarray:
     def sel(k):
         return _np(pred[k])[keep] if k in pred else None
 
-    return draw_instances(image, sel("boxes"), sel("labels"), sel("masks"), sel("part_masks"), sel("states"),
-                          sel("scores"))
+    return draw_instances(
+        image, sel("boxes"), sel("labels"), sel("masks"), sel("part_masks"), sel("states"), sel("scores")
+    )

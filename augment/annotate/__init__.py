@@ -9,5 +9,12 @@ from augment.annotate.frame import CarFrame, FrameError, estimate_frame
 from augment.annotate.segment import annotate_mesh
 from augment.annotate.sheet import render_sheet
 
-__all__ = ["CarFrame", "CheckResult", "FrameError", "annotate_mesh", "check_annotation", "estimate_frame",
-           "render_sheet"]
+__all__ = [
+    "CarFrame",
+    "CheckResult",
+    "FrameError",
+    "annotate_mesh",
+    "check_annotation",
+    "estimate_frame",
+    "render_sheet",
+]

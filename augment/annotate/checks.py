@@ -36,10 +36,22 @@ HINGE_BOUNDARY_M = 0.03
 PENETRATION_DEPTH = 0.03
 PENETRATION_FRACTION = 0.03
 OPEN_TEST_DEG = 45.0
-MIRROR_PAIRS = (("door_fl", "door_fr"), ("door_bl", "door_br"), ("headlight_left", "headlight_right"),
-                ("taillight_left", "taillight_right"))
-REQUIRED = ("bonnet", "trunk", "door_fl", "door_fr", "headlight_left", "headlight_right", "taillight_left",
-            "taillight_right")
+MIRROR_PAIRS = (
+    ("door_fl", "door_fr"),
+    ("door_bl", "door_br"),
+    ("headlight_left", "headlight_right"),
+    ("taillight_left", "taillight_right"),
+)
+REQUIRED = (
+    "bonnet",
+    "trunk",
+    "door_fl",
+    "door_fr",
+    "headlight_left",
+    "headlight_right",
+    "taillight_left",
+    "taillight_right",
+)
 
 
 @dataclass
@@ -110,15 +122,19 @@ def check_annotation(ann: PartAnnotation, vertices: np.ndarray, faces: np.ndarra
         cl, cr = centroid[ann.parts[left].faces], centroid[ann.parts[right].faces]
         d, _ = cKDTree(cr).query(cl * np.array([1.0, -1.0, 1.0]))
         frac = float(np.mean(d <= MIRROR_MATCH_M))
-        ratio = float(surface_area(cv, faces, ann.parts[left].faces, normal, area)
-                      / max(surface_area(cv, faces, ann.parts[right].faces, normal, area), 1e-12))
+        ratio = float(
+            surface_area(cv, faces, ann.parts[left].faces, normal, area)
+            / max(surface_area(cv, faces, ann.parts[right].faces, normal, area), 1e-12)
+        )
         sides = bool(cl[:, 1].mean() > 0 > cr[:, 1].mean())
         ok = (frac >= MIRROR_MATCH_FRACTION or abs(ratio - 1.0) <= MIRROR_AREA_TOL) and sides
         worst[f"{left}/{right}"] = {"matched": round(frac, 3), "area_ratio": round(ratio, 3), "sides": sides}
         if not ok:
             mirror_ok = False
-            res.problems.append(f"{left}/{right} not mirror images (matched {frac:.2f}, area ratio {ratio:.2f}, "
-                                f"left on left: {sides})")
+            res.problems.append(
+                f"{left}/{right} not mirror images (matched {frac:.2f}, area ratio {ratio:.2f}, "
+                f"left on left: {sides})"
+            )
     res.passed["mirror"] = mirror_ok
     res.figures["mirror"] = worst
 
@@ -154,8 +170,10 @@ def check_annotation(ann: PartAnnotation, vertices: np.ndarray, faces: np.ndarra
         open_fig[name] = {"free_edge_out_m": round(outward, 3), "penetration": round(pen, 4)}
         if outward <= 0 or pen > PENETRATION_FRACTION:
             open_ok = False
-            res.problems.append(f"{name}: at {OPEN_TEST_DEG:.0f} deg free edge moves {outward:+.3f} m outward, "
-                                f"{pen:.1%} of it inside the body")
+            res.problems.append(
+                f"{name}: at {OPEN_TEST_DEG:.0f} deg free edge moves {outward:+.3f} m outward, "
+                f"{pen:.1%} of it inside the body"
+            )
     res.passed["hinge_on_boundary"] = hinge_ok
     res.figures["hinge_on_boundary"] = hinge_fig
     res.passed["opens_outward"] = open_ok
@@ -181,13 +199,19 @@ def check_annotation(ann: PartAnnotation, vertices: np.ndarray, faces: np.ndarra
     return res
 
 
-def surface_area(vertices: np.ndarray, faces: np.ndarray, part_faces: np.ndarray, normal: np.ndarray,
-                 area: np.ndarray, cell: float = 0.02) -> float:
+def surface_area(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    part_faces: np.ndarray,
+    normal: np.ndarray,
+    area: np.ndarray,
+    cell: float = 0.02,
+) -> float:
     """Area (m^2) of the surface a part covers, seen along its mean normal: dense samples of the part
     projected on the plane across that normal, counted on a ``cell`` grid. Layered panels (ApolloCar3D
     meshes have double skins, unevenly on the two sides) count once."""
     sub = faces[part_faces]
-    count = int(np.clip(area[part_faces].sum() * 4.0 / cell ** 2, 200, 200000))
+    count = int(np.clip(area[part_faces].sum() * 4.0 / cell**2, 200, 200000))
     pts, _ = sample_surface(vertices, sub, count, seed=0)
     n = (normal[part_faces] * area[part_faces, None]).sum(0)
     n /= max(np.linalg.norm(n), 1e-12)
@@ -195,7 +219,7 @@ def surface_area(vertices: np.ndarray, faces: np.ndarray, part_faces: np.ndarray
     u /= np.linalg.norm(u)
     w = np.cross(n, u)
     cells = np.unique(np.floor(np.stack([pts @ u, pts @ w], axis=1) / cell).astype(np.int64), axis=0)
-    return float(len(cells) * cell ** 2)
+    return float(len(cells) * cell**2)
 
 
 def _canonical_point(ann: PartAnnotation, vertices: np.ndarray, point: np.ndarray) -> np.ndarray:

@@ -152,8 +152,10 @@ def estimate_frame(vertices: np.ndarray, faces: np.ndarray, seed: int = 0) -> Ca
     evidence["lateral_spread_lowest_m"] = round(spread_low, 4)
     evidence["lateral_spread_highest_m"] = round(spread_high, 4)
     if abs(spread_low - spread_high) < 0.05 * extent[lateral_axis]:
-        raise FrameError(f"cannot tell up from down: lateral spread of lowest {spread_low:.3f} m vs "
-                         f"highest {spread_high:.3f} m slice")
+        raise FrameError(
+            f"cannot tell up from down: lateral spread of lowest {spread_low:.3f} m vs "
+            f"highest {spread_high:.3f} m slice"
+        )
     up = e[vertical_axis] * (1.0 if spread_low > spread_high else -1.0)
     # Provisional canonical coordinates with +F along +length axis, to measure the profile.
     f0 = e[length_axis]
@@ -171,8 +173,10 @@ def estimate_frame(vertices: np.ndarray, faces: np.ndarray, seed: int = 0) -> Ca
     evidence["end_to_greenhouse_m"] = {"+": round(len_pos, 4), "-": round(len_neg, 4)}
     evidence["glass_rake_dU_dF"] = {"+": round(rake_pos, 3), "-": round(rake_neg, 3)}
     if abs(len_pos - len_neg) < 0.05:
-        raise FrameError(f"cannot tell front from back: the greenhouse is centred (ends {len_pos:.3f} m "
-                         f"and {len_neg:.3f} m from the {level:.2f} m level)")
+        raise FrameError(
+            f"cannot tell front from back: the greenhouse is centred (ends {len_pos:.3f} m "
+            f"and {len_neg:.3f} m from the {level:.2f} m level)"
+        )
     sign = 1.0 if len_pos > len_neg else -1.0
     front = f0 * sign
     left = np.cross(up, front)

@@ -20,8 +20,7 @@ from augment.annotate.mesh import SilhouetteHull, boundary_edges
 from augment.camera import rotate_about_hinge
 from augment.parts import Hinge, Part
 
-DEFAULT_RANGE_DEG = {"bonnet": 60.0, "trunk": 80.0, "door_fl": 70.0, "door_fr": 70.0, "door_bl": 70.0,
-                     "door_br": 70.0}
+DEFAULT_RANGE_DEG = {"bonnet": 60.0, "trunk": 80.0, "door_fl": 70.0, "door_fr": 70.0, "door_bl": 70.0, "door_br": 70.0}
 #: A sample of an opened part deeper than this inside the body's hull penetrates (metres).
 PENETRATION_DEPTH = 0.03
 #: Largest fraction of an opened part's samples allowed to penetrate.
@@ -126,8 +125,10 @@ def fit_hinges(parts: dict[str, Part], mv, frame: CarFrame, tailgate: bool | Non
         rest = hull.depth_inside(part_samples)
         pen = 0.0
         while hi > 5.0:
-            pen = max(penetration(rotate_about_hinge(part_samples, origin, axis, np.radians(a)), hull, rest)
-                      for a in np.arange(15.0, hi + 1e-6, 15.0).tolist() + [hi])
+            pen = max(
+                penetration(rotate_about_hinge(part_samples, origin, axis, np.radians(a)), hull, rest)
+                for a in np.arange(15.0, hi + 1e-6, 15.0).tolist() + [hi]
+            )
             if pen <= PENETRATION_FRACTION:
                 break
             hi -= 5.0

@@ -119,15 +119,33 @@ def find_landmarks(points: np.ndarray, bin_size: float = 0.05) -> Landmarks:
     # (Door section only, clear of the mirrors ahead of the front doors.)
     between = points[(F < front_axle - radius - 0.4) & (F > rear_axle + radius + 0.2)]
     ub = np.arange(radius, height, 0.025)
-    width = np.array([np.abs(between[(between[:, 2] >= u) & (between[:, 2] < u + 0.025), 1]).max()
-                      if np.any((between[:, 2] >= u) & (between[:, 2] < u + 0.025)) else np.nan for u in ub])
+    width = np.array(
+        [
+            np.abs(between[(between[:, 2] >= u) & (between[:, 2] < u + 0.025), 1]).max()
+            if np.any((between[:, 2] >= u) & (between[:, 2] < u + 0.025))
+            else np.nan
+            for u in ub
+        ]
+    )
     wmax = np.nanmax(width)
     below = np.nonzero(np.nan_to_num(width, nan=0.0) >= wmax - 0.04)[0]
     belt = float(ub[below.max()] + 0.025) if len(below) else 0.6 * height
-    return Landmarks(front_end=float(F.max()), rear_end=float(F.min()), half_width=half_width, height=height,
-                     front_axle=front_axle, rear_axle=rear_axle, wheel_radius=radius,
-                     roof_front=float(centres[i_rf]), roof_rear=float(centres[i_rr]),
-                     cowl=float(centres[i_cowl]), cowl_height=float(h[i_cowl]),
-                     bonnet_front=float(centres[i_bf]), bonnet_front_height=float(h[i_bf]),
-                     rear_glass_base=rear_glass_base, deck_height=deck_height, boot_deck_length=deck_len,
-                     belt_height=belt)
+    return Landmarks(
+        front_end=float(F.max()),
+        rear_end=float(F.min()),
+        half_width=half_width,
+        height=height,
+        front_axle=front_axle,
+        rear_axle=rear_axle,
+        wheel_radius=radius,
+        roof_front=float(centres[i_rf]),
+        roof_rear=float(centres[i_rr]),
+        cowl=float(centres[i_cowl]),
+        cowl_height=float(h[i_cowl]),
+        bonnet_front=float(centres[i_bf]),
+        bonnet_front_height=float(h[i_bf]),
+        rear_glass_base=rear_glass_base,
+        deck_height=deck_height,
+        boot_deck_length=deck_len,
+        belt_height=belt,
+    )

@@ -53,8 +53,9 @@ def _look_at(eye: np.ndarray, target: np.ndarray, down: np.ndarray) -> np.ndarra
     return np.stack([np.cross(y, z), y, z])
 
 
-def view_camera(direction: np.ndarray, down: np.ndarray, radius: float, size: int,
-                distance: float = 40.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def view_camera(
+    direction: np.ndarray, down: np.ndarray, radius: float, size: int, distance: float = 40.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A far, narrow camera looking at the origin from ``direction``, framing a sphere of ``radius``.
 
     Returns ``R`` (3, 3) (rows: camera axes in the input frame), ``eye`` (3,) and ``K`` (3, 3) for a
@@ -85,7 +86,7 @@ def sphere_directions(n: int) -> np.ndarray:
     """(n, 3) unit vectors spread over the sphere (Fibonacci lattice; deterministic)."""
     i = np.arange(n) + 0.5
     phi = np.arccos(1 - 2 * i / n)
-    theta = np.pi * (1 + 5 ** 0.5) * i
+    theta = np.pi * (1 + 5**0.5) * i
     return np.stack([np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)], axis=1)
 
 

@@ -49,9 +49,16 @@ SHELL_DEPTH = 0.05
 LIGHT_DEPTH = 0.06
 #: Centroid distance (metres) within which a face counts as the mirror image of another.
 MIRROR_TOL = 0.02
-MIRROR_NAME = {"door_fl": "door_fr", "door_fr": "door_fl", "door_bl": "door_br", "door_br": "door_bl",
-               "headlight_left": "headlight_right", "headlight_right": "headlight_left",
-               "taillight_left": "taillight_right", "taillight_right": "taillight_left"}
+MIRROR_NAME = {
+    "door_fl": "door_fr",
+    "door_fr": "door_fl",
+    "door_bl": "door_br",
+    "door_br": "door_bl",
+    "headlight_left": "headlight_right",
+    "headlight_right": "headlight_left",
+    "taillight_left": "taillight_right",
+    "taillight_right": "taillight_left",
+}
 
 
 @dataclass
@@ -95,7 +102,9 @@ def orient_normals(centroid: np.ndarray, normal: np.ndarray, lm: Landmarks) -> n
     return normal * s[:, None]
 
 
-def prepare(vertices: np.ndarray, faces: np.ndarray, frame: CarFrame | None = None, seed: int = 0) -> tuple[CarFrame, MeshView]:
+def prepare(
+    vertices: np.ndarray, faces: np.ndarray, frame: CarFrame | None = None, seed: int = 0
+) -> tuple[CarFrame, MeshView]:
     """Frame, landmarks, canonical mesh, oriented normals and exterior faces of a model."""
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
@@ -118,9 +127,19 @@ def prepare(vertices: np.ndarray, faces: np.ndarray, frame: CarFrame | None = No
     exterior[has] |= exterior[partner[has]]
     # The car is symmetric, the samples are not: region tests use the hull of samples and their mirror.
     hull = SilhouetteHull.build(np.concatenate([pts, pts * np.array([1.0, -1.0, 1.0])]))
-    return frame, MeshView(vertices=cv, faces=faces, centroid=centroid, normal=normal, area=area,
-                           exterior=exterior, samples=pts, sample_face=pf, landmarks=lm, partner=partner,
-                           hull=hull)
+    return frame, MeshView(
+        vertices=cv,
+        faces=faces,
+        centroid=centroid,
+        normal=normal,
+        area=area,
+        exterior=exterior,
+        samples=pts,
+        sample_face=pf,
+        landmarks=lm,
+        partner=partner,
+        hull=hull,
+    )
 
 
 def mirror_partner(centroid: np.ndarray, area: np.ndarray, tol: float = MIRROR_TOL) -> np.ndarray:
@@ -204,6 +223,7 @@ def part_regions(mv: MeshView, car_type: str = "") -> Regions:
     # Lights: outer corners, light-height band.
     head_top = lm.bonnet_front_height + 0.02
     head_f = lm.front_axle + r + 0.1
+
     # "On the front/rear surface": within LIGHT_DEPTH of the car's front-most/rear-most surface over the
     # same (L, U), from the mirror-symmetric hull (face normals would make the choice triangulation-bound).
     def near_front(P):
@@ -213,37 +233,73 @@ def part_regions(mv: MeshView, car_type: str = "") -> Regions:
         return P[:, 0] - mv.hull.extent(0, P)[0] < LIGHT_DEPTH
 
     def head_box(P):
-        return ((np.abs(P[:, 1]) > 0.45 * hw) & (P[:, 0] > head_f) & (P[:, 2] < head_top)
-                & (P[:, 2] > head_top - 0.22) & near_front(P))
+        return (
+            (np.abs(P[:, 1]) > 0.45 * hw)
+            & (P[:, 0] > head_f)
+            & (P[:, 2] < head_top)
+            & (P[:, 2] > head_top - 0.22)
+            & near_front(P)
+        )
+
     tail_top = (lm.deck_height if lm.boot_deck_length > 0 else lm.belt_height) + 0.02
     tail_f = lm.rear_axle - r - 0.1
+
     def tail_box(P):
-        return ((np.abs(P[:, 1]) > 0.45 * hw) & (P[:, 0] < tail_f) & (P[:, 2] < tail_top)
-                & (P[:, 2] > tail_top - 0.25) & near_rear(P))
+        return (
+            (np.abs(P[:, 1]) > 0.45 * hw)
+            & (P[:, 0] < tail_f)
+            & (P[:, 2] < tail_top)
+            & (P[:, 2] > tail_top - 0.25)
+            & near_rear(P)
+        )
 
     left = area_majority(mv, lambda P: P[:, 1] > 0)
     right = area_majority(mv, lambda P: P[:, 1] < 0)
-    for name, box, sign in (("headlight_left", head_box, 1), ("headlight_right", head_box, -1),
-                            ("taillight_left", tail_box, 1), ("taillight_right", tail_box, -1)):
-        out.masks[name] = area_matched(mv, lambda P, box=box, sign=sign: box(P) & (sign * P[:, 1] > 0),
-                                       ext & (left if sign > 0 else right))
+    for name, box, sign in (
+        ("headlight_left", head_box, 1),
+        ("headlight_right", head_box, -1),
+        ("taillight_left", tail_box, 1),
+        ("taillight_right", tail_box, -1),
+    ):
+        out.masks[name] = area_matched(
+            mv, lambda P, box=box, sign=sign: box(P) & (sign * P[:, 1] > 0), ext & (left if sign > 0 else right)
+        )
 
     # Bonnet: upward faces from the fascia's top edge back to the windshield base.
-    out.masks["bonnet"] = ext & (nU > 0.55) & area_majority(
-        mv, lambda P: (np.abs(P[:, 1]) < 0.82 * hw) & (P[:, 0] <= lm.bonnet_front + 0.05) & (P[:, 0] >= lm.cowl)
-        & (P[:, 2] > lm.bonnet_front_height - 0.08))
+    out.masks["bonnet"] = (
+        ext
+        & (nU > 0.55)
+        & area_majority(
+            mv,
+            lambda P: (np.abs(P[:, 1]) < 0.82 * hw)
+            & (P[:, 0] <= lm.bonnet_front + 0.05)
+            & (P[:, 0] >= lm.cowl)
+            & (P[:, 2] > lm.bonnet_front_height - 0.08),
+        )
+    )
 
     # Trunk lid (sedan) or tailgate.
     sedan = lm.boot_deck_length >= MIN_BOOT_DECK or (car_type == "3x" and lm.boot_deck_length > 0)
     out.tailgate = not sedan
     if sedan:
         lid_bottom = 0.75 * lm.deck_height
-        trunk = ext & ((nU > 0.55) | (nF < -0.5)) & area_majority(
-            mv, lambda P: (np.abs(P[:, 1]) < 0.82 * hw) & (P[:, 0] <= lm.rear_glass_base) & (P[:, 2] >= lid_bottom))
+        trunk = (
+            ext
+            & ((nU > 0.55) | (nF < -0.5))
+            & area_majority(
+                mv, lambda P: (np.abs(P[:, 1]) < 0.82 * hw) & (P[:, 0] <= lm.rear_glass_base) & (P[:, 2] >= lid_bottom)
+            )
+        )
     else:
         top, bottom = lm.deck_height + 0.03, 0.4 * lm.height
-        box = area_majority(mv, lambda P: (np.abs(P[:, 1]) < 0.85 * hw) & (P[:, 0] <= lm.rear_glass_base + 0.05)
-                            & (P[:, 2] <= top) & (P[:, 2] >= bottom) & (P[:, 0] < lm.rear_axle))
+        box = area_majority(
+            mv,
+            lambda P: (np.abs(P[:, 1]) < 0.85 * hw)
+            & (P[:, 0] <= lm.rear_glass_base + 0.05)
+            & (P[:, 2] <= top)
+            & (P[:, 2] >= bottom)
+            & (P[:, 0] < lm.rear_axle),
+        )
         behind_glass = area_majority(mv, lambda P: P[:, 0] < lm.rear_glass_base - 0.02)
         trunk = ext & box & ((nF < -0.45) | ((nU > 0.5) & behind_glass))
     out.masks["trunk"] = trunk
@@ -255,8 +311,14 @@ def part_regions(mv: MeshView, car_type: str = "") -> Regions:
 
     def door_box(P: np.ndarray) -> np.ndarray:
         F, U = P[:, 0], P[:, 2]
-        return ((F < door_front) & (F > door_rear) & (U > r + 0.03) & (U < lm.height - 0.04)
-                & (np.hypot(F - lm.front_axle, U - r) > arch) & (np.hypot(F - lm.rear_axle, U - r) > arch))
+        return (
+            (F < door_front)
+            & (F > door_rear)
+            & (U > r + 0.03)
+            & (U < lm.height - 0.04)
+            & (np.hypot(F - lm.front_axle, U - r) > arch)
+            & (np.hypot(F - lm.rear_axle, U - r) > arch)
+        )
 
     # Every vertex out on the same side: big triangles reaching into the cabin are not door panels.
     vl = mv.vertices[mv.faces, 1]
@@ -276,8 +338,18 @@ def part_regions(mv: MeshView, car_type: str = "") -> Regions:
 
 
 #: Assignment priority: small semantic parts first, then lids, then doors.
-PRIORITY = ("headlight_left", "headlight_right", "taillight_left", "taillight_right", "bonnet", "trunk",
-            "door_fl", "door_fr", "door_bl", "door_br")
+PRIORITY = (
+    "headlight_left",
+    "headlight_right",
+    "taillight_left",
+    "taillight_right",
+    "bonnet",
+    "trunk",
+    "door_fl",
+    "door_fr",
+    "door_bl",
+    "door_br",
+)
 
 
 def assign(regions: Regions, num_faces: int) -> dict[str, np.ndarray]:
@@ -295,8 +367,9 @@ def assign(regions: Regions, num_faces: int) -> dict[str, np.ndarray]:
     return parts
 
 
-def annotate_mesh(vertices: np.ndarray, faces: np.ndarray, model: str, car_type: str = "",
-                  seed: int = 0) -> tuple[PartAnnotation, dict]:
+def annotate_mesh(
+    vertices: np.ndarray, faces: np.ndarray, model: str, car_type: str = "", seed: int = 0
+) -> tuple[PartAnnotation, dict]:
     """Annotate one model. Returns the annotation (model frame coordinates) and a dict of diagnostics
     (frame evidence, landmarks, hinge search results)."""
     from augment.annotate.hinges import fit_hinges
@@ -309,8 +382,12 @@ def annotate_mesh(vertices: np.ndarray, faces: np.ndarray, model: str, car_type:
     for name, fs in face_sets.items():
         kind = "semantic" if name.startswith(("head", "tail")) else "movable"
         parts[name] = Part(name=name, kind=kind, faces=fs)
-    info = {"frame_evidence": frame.evidence, "landmarks": mv.landmarks.as_dict(),
-            "tailgate": regions.tailgate, "four_doors": regions.four_doors}
+    info = {
+        "frame_evidence": frame.evidence,
+        "landmarks": mv.landmarks.as_dict(),
+        "tailgate": regions.tailgate,
+        "four_doors": regions.four_doors,
+    }
     info["hinges"] = fit_hinges(parts, mv, frame)
     ann = PartAnnotation(model=model, frame=frame.as_dict(), parts=parts)
     return ann, info

@@ -16,22 +16,37 @@ from augment.vocab import PART_NAMES
 
 #: BGR colour per part (``PART_NAMES`` order); body is light grey.
 PART_COLOURS_BGR: dict[str, tuple[int, int, int]] = {
-    "bonnet": (30, 30, 200), "trunk": (200, 60, 30),
-    "door_fl": (40, 200, 40), "door_fr": (0, 150, 255), "door_bl": (200, 200, 0), "door_br": (200, 0, 200),
-    "headlight_left": (0, 255, 255), "headlight_right": (120, 255, 200),
-    "taillight_left": (255, 120, 255), "taillight_right": (90, 90, 255),
+    "bonnet": (30, 30, 200),
+    "trunk": (200, 60, 30),
+    "door_fl": (40, 200, 40),
+    "door_fr": (0, 150, 255),
+    "door_bl": (200, 200, 0),
+    "door_br": (200, 0, 200),
+    "headlight_left": (0, 255, 255),
+    "headlight_right": (120, 255, 200),
+    "taillight_left": (255, 120, 255),
+    "taillight_right": (90, 90, 255),
 }
 BODY_BGR = (205, 205, 205)
 
 #: Views as (front, left, up) weights of the viewing direction (from the car towards the camera).
 VIEWS: dict[str, tuple[float, float, float]] = {
-    "left": (0.0, 1.0, 0.15), "right": (0.0, -1.0, 0.15), "front-left 3/4": (1.0, 0.8, 0.6),
-    "rear-right 3/4": (-1.0, -0.8, 0.6), "top": (0.02, 0.0, 1.0),
+    "left": (0.0, 1.0, 0.15),
+    "right": (0.0, -1.0, 0.15),
+    "front-left 3/4": (1.0, 0.8, 0.6),
+    "rear-right 3/4": (-1.0, -0.8, 0.6),
+    "top": (0.02, 0.0, 1.0),
 }
 
 
-def render_view(vertices: np.ndarray, faces: np.ndarray, ann: PartAnnotation | None, view: tuple[float, float, float],
-                frame: dict[str, np.ndarray], size: int = 256) -> np.ndarray:
+def render_view(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    ann: PartAnnotation | None,
+    view: tuple[float, float, float],
+    frame: dict[str, np.ndarray],
+    size: int = 256,
+) -> np.ndarray:
     """(size, size, 3) uint8 BGR image of one model from one view, parts coloured, hinges drawn."""
     centre = 0.5 * (vertices.min(0) + vertices.max(0))
     v = vertices - centre
@@ -70,15 +85,21 @@ def render_view(vertices: np.ndarray, faces: np.ndarray, ann: PartAnnotation | N
     return img
 
 
-def render_sheet(items: list[tuple[str, np.ndarray, np.ndarray, PartAnnotation | None]], size: int = 256,
-                 views: dict[str, tuple[float, float, float]] | None = None) -> np.ndarray:
+def render_sheet(
+    items: list[tuple[str, np.ndarray, np.ndarray, PartAnnotation | None]],
+    size: int = 256,
+    views: dict[str, tuple[float, float, float]] | None = None,
+) -> np.ndarray:
     """One row per model ``(label, vertices (V, 3) model frame, faces (F, 3), annotation)``, one column per
     view, a legend row at the bottom. Returns a BGR uint8 image."""
     views = VIEWS if views is None else views
     rows = []
     for label, vertices, faces, ann in items:
-        frame = ann.frame if ann is not None else {"front": np.array([0.0, 0, 1]), "left": np.array([1.0, 0, 0]),
-                                                   "up": np.array([0.0, 1, 0])}
+        frame = (
+            ann.frame
+            if ann is not None
+            else {"front": np.array([0.0, 0, 1]), "left": np.array([1.0, 0, 0]), "up": np.array([0.0, 1, 0])}
+        )
         tiles = [render_view(vertices, faces, ann, w, frame, size) for w in views.values()]
         row = np.concatenate(tiles, axis=1)
         cv2.putText(row, label, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)

@@ -12,6 +12,24 @@ from augment.edit.movable import WARPS, PartMotion, knn_fill
 from augment.edit.sampler import SKIP_REASONS, CarEdit, EditConfig, plan_edits
 from augment.edit.scene import Scene, SceneCar, model_data, render_scene
 
-__all__ = ["STAGES", "WARPS", "SKIP_REASONS", "CarEdit", "CarLabel", "EditConfig", "EditResult", "PartMotion",
-           "Scene", "SceneCar", "apply_car_edit", "bbox_from_mask", "car_stats", "edit_scene", "knn_fill",
-           "model_data", "plan_edits", "render_scene", "state_vector"]
+__all__ = [
+    "STAGES",
+    "WARPS",
+    "SKIP_REASONS",
+    "CarEdit",
+    "CarLabel",
+    "EditConfig",
+    "EditResult",
+    "PartMotion",
+    "Scene",
+    "SceneCar",
+    "apply_car_edit",
+    "bbox_from_mask",
+    "car_stats",
+    "edit_scene",
+    "knn_fill",
+    "model_data",
+    "plan_edits",
+    "render_scene",
+    "state_vector",
+]

@@ -15,9 +15,17 @@ from augment.edit.scene import Crop
 from augment.raster import Raster
 
 
-def composite_layer(image: np.ndarray, state: Raster, car_index: int, crop: Crop, layer_rgb: np.ndarray,
-                    layer_mask: np.ndarray, layer_depth: np.ndarray, layer_face: np.ndarray,
-                    layer_backface: np.ndarray) -> np.ndarray:
+def composite_layer(
+    image: np.ndarray,
+    state: Raster,
+    car_index: int,
+    crop: Crop,
+    layer_rgb: np.ndarray,
+    layer_mask: np.ndarray,
+    layer_depth: np.ndarray,
+    layer_face: np.ndarray,
+    layer_backface: np.ndarray,
+) -> np.ndarray:
     """Paste a car's layer where it is visible and update the scene state in place.
 
     Args:

@@ -28,15 +28,13 @@ import numpy as np
 
 from augment.camera import pose_to_rt
 from augment.edit.composite import composite_layer
-from augment.edit.invisible import (estimate_env_map, fill_interior, interior_patch, material_for,
-                                    shade_reverse_side)
+from augment.edit.invisible import estimate_env_map, fill_interior, interior_patch, material_for, shade_reverse_side
 from augment.edit.labels import CarLabel, build_labels
 from augment.edit.lights import lamp_colours, light_lamp
 from augment.shading import EnvMap
 from augment.edit.movable import render_opened, warp_forward_knn, warp_inverse
 from augment.edit.sampler import CarEdit, CarStats, EditConfig, plan_edits
-from augment.edit.scene import (PART_INDEX, RasterPool, Scene, model_data, posed_vertices, projected_crop,
-                                render_scene)
+from augment.edit.scene import PART_INDEX, RasterPool, Scene, model_data, posed_vertices, projected_crop, render_scene
 from augment.raster import DEFAULT_NEAR, Raster, rasterize
 from augment.vocab import PART_NAMES, PART_OPEN_STATE
 
@@ -113,23 +111,30 @@ def car_stats(scene: Scene, state: Raster, own_pixels_min: float | None = None) 
             p = P @ scene.K.T
             u, v = p[:, 0] / p[:, 2], p[:, 1] / p[:, 2]
             box = max(u.max() - u.min(), 1e-9) * max(v.max() - v.min(), 1e-9)
-            inside = (max(0.0, min(u.max(), W) - max(u.min(), 0.0)) * max(0.0, min(v.max(), H) - max(v.min(), 0.0)))
+            inside = max(0.0, min(u.max(), W) - max(u.min(), 0.0)) * max(0.0, min(v.max(), H) - max(v.min(), 0.0))
             trunc = float(1.0 - inside / box)
-        fids = faces[order[starts[i]:starts[i + 1]]]
+        fids = faces[order[starts[i] : starts[i + 1]]]
         part_pixels = {}
         if car.parts is not None and fids.size:
             hist = np.bincount(data.face_part[fids] + 1, minlength=len(PART_NAMES) + 1)
             part_pixels = {name: int(hist[PART_INDEX[name] + 1]) for name in car.parts.parts}
         ign = 0.0
         if scene.ignore_mask is not None and counts[i]:
-            pix = sel[order[starts[i]:starts[i + 1]]]
+            pix = sel[order[starts[i] : starts[i + 1]]]
             ign = float(scene.ignore_mask.ravel()[pix].mean())
         own_px = 0
-        if (own_pixels_min is not None and car.parts is not None and trunc < 1.0
-                and counts[i] >= own_pixels_min):
+        if own_pixels_min is not None and car.parts is not None and trunc < 1.0 and counts[i] >= own_pixels_min:
             own_px = _own_pixels(car, scene.K, H, W)
-        out.append(CarStats(visible_pixels=int(counts[i]), own_pixels=own_px, truncation=trunc,
-                            behind_camera=behind, part_pixels=part_pixels, ignore_fraction=ign))
+        out.append(
+            CarStats(
+                visible_pixels=int(counts[i]),
+                own_pixels=own_px,
+                truncation=trunc,
+                behind_camera=behind,
+                part_pixels=part_pixels,
+                ignore_fraction=ign,
+            )
+        )
     return out
 
 
@@ -151,9 +156,17 @@ def _paint_colour(image_crop: np.ndarray, mask: np.ndarray, fallback: np.ndarray
     return np.median(pix, axis=0).astype(np.float32)
 
 
-def apply_car_edit(image: np.ndarray, state: Raster, scene: Scene, edit: CarEdit, config: EditConfig,
-                   rng: np.random.Generator, env: EnvMap | None, timings: dict,
-                   pool: RasterPool | None = None) -> dict | None:
+def apply_car_edit(
+    image: np.ndarray,
+    state: Raster,
+    scene: Scene,
+    edit: CarEdit,
+    config: EditConfig,
+    rng: np.random.Generator,
+    env: EnvMap | None,
+    timings: dict,
+    pool: RasterPool | None = None,
+) -> dict | None:
     """Apply one car's edit in place (image and scene state). Returns the label info for
     :func:`~augment.edit.labels.build_labels` or None when nothing of the car could be edited."""
     H, W = scene.size
@@ -176,8 +189,9 @@ def apply_car_edit(image: np.ndarray, state: Raster, scene: Scene, edit: CarEdit
             if config.warp == "inverse":
                 rgb_front = warp_inverse(image, state, i, car, opened, front, timings=timings)
             else:
-                rgb_front = warp_forward_knn(image, state, i, car, opened, front, bilateral=config.bilateral,
-                                             timings=timings)
+                rgb_front = warp_forward_knn(
+                    image, state, i, car, opened, front, bilateral=config.bilateral, timings=timings
+                )
             t = time.perf_counter()
             owner_c = state.mesh_id[sl] == i
             fid_c = state.face_id[sl]
@@ -207,8 +221,9 @@ def apply_car_edit(image: np.ndarray, state: Raster, scene: Scene, edit: CarEdit
                     if not sel.any():
                         continue
                     paint = _paint_colour(img_crop, closed_fp == PART_INDEX[m.part], fallback)
-                    layer[rr[sel], cc[sel]] = shade_reverse_side(P[sel], n[sel], material_for(m.part), paint,
-                                                                 env if config.envmap == "image" else None)
+                    layer[rr[sel], cc[sel]] = shade_reverse_side(
+                        P[sel], n[sel], material_for(m.part), paint, env if config.envmap == "image" else None
+                    )
             interior = revealed | uncovered
             if interior.any():
                 ir, ic = np.nonzero(interior)
@@ -258,8 +273,13 @@ def apply_car_edit(image: np.ndarray, state: Raster, scene: Scene, edit: CarEdit
     return {"states": items, "parts": parts, "part_mask": part_mask}
 
 
-def edit_scene(scene: Scene, rng: np.random.Generator, config: EditConfig | None = None,
-               edits: list[CarEdit] | None = None, pool: RasterPool | None = _POOL) -> EditResult:
+def edit_scene(
+    scene: Scene,
+    rng: np.random.Generator,
+    config: EditConfig | None = None,
+    edits: list[CarEdit] | None = None,
+    pool: RasterPool | None = _POOL,
+) -> EditResult:
     """Edit a scene: draw edits with the sampler (or apply ``edits`` as given) and label the result.
 
     Args:
@@ -301,14 +321,26 @@ def edit_scene(scene: Scene, rng: np.random.Generator, config: EditConfig | None
         from augment.human.synth import add_people
 
         t = time.perf_counter()
-        opened = [(e.car_index, m.part, m.angle) for e in applied for m in e.motions
-                  if m.part in info[e.car_index]["parts"]]  # parts that were really opened in the image
-        people = add_people(image, state, scene.K, scene.cars, opened, config.p_human, rng, env,
-                            max_people=config.max_humans, stats=reasons)
+        opened = [
+            (e.car_index, m.part, m.angle) for e in applied for m in e.motions if m.part in info[e.car_index]["parts"]
+        ]  # parts that were really opened in the image
+        people = add_people(
+            image,
+            state,
+            scene.K,
+            scene.cars,
+            opened,
+            config.p_human,
+            rng,
+            env,
+            max_people=config.max_humans,
+            stats=reasons,
+        )
         _tick(timings, "human", t)
     t = time.perf_counter()
     labels = build_labels(state, scene.cars, info, scene.ignore_mask)
     _tick(timings, "labels", t)
     reasons["edited"] = len(applied)
-    return EditResult(image=image, labels=labels, edits=applied, stats=reasons, timings=timings, env_map=env,
-                      people=people)
+    return EditResult(
+        image=image, labels=labels, edits=applied, stats=reasons, timings=timings, env_map=env, people=people
+    )

@@ -44,13 +44,14 @@ def estimate_env_map(image: np.ndarray, band: float = 0.35) -> EnvMap:
     # Subsample before the area resize: the map is 32 x 64 texels, full-resolution averaging is wasted.
     step = max(1, image.shape[1] // (8 * half_w))
     top = cv2.resize(np.ascontiguousarray(image[:nb:step, ::step]), (half_w, ENV_H // 2), interpolation=cv2.INTER_AREA)
-    bottom = cv2.resize(np.ascontiguousarray(image[H - nb::step, ::step]), (half_w, ENV_H // 2),
-                        interpolation=cv2.INTER_AREA)
+    bottom = cv2.resize(
+        np.ascontiguousarray(image[H - nb :: step, ::step]), (half_w, ENV_H // 2), interpolation=cv2.INTER_AREA
+    )
 
     def wrap(x):  # columns -pi..pi: mirrored back half | image (front) | mirrored back half
         full = np.concatenate([x[:, ::-1], x, x[:, ::-1]], axis=1)
         q = half_w // 2
-        return full[:, q:q + 2 * ENV_H]
+        return full[:, q : q + 2 * ENV_H]
 
     lin = srgb_to_linear(np.concatenate([wrap(top), wrap(bottom)], axis=0))
     upper = lin[: ENV_H // 2]
@@ -83,8 +84,9 @@ def material_for(part: str) -> Material:
     return MATERIALS["door" if part.startswith("door") else part]
 
 
-def shade_reverse_side(points_cam: np.ndarray, normals_cam: np.ndarray, material: Material,
-                       paint_rgb: np.ndarray, env: EnvMap | None) -> np.ndarray:
+def shade_reverse_side(
+    points_cam: np.ndarray, normals_cam: np.ndarray, material: Material, paint_rgb: np.ndarray, env: EnvMap | None
+) -> np.ndarray:
     """Shade reverse-side pixels.
 
     Args:
@@ -120,8 +122,9 @@ def fill_interior(n: int, mode: str, rng: np.random.Generator, gray: int = 72) -
     raise ValueError(f"interior mode {mode!r}: fill_interior takes 'gray' or 'dark' ('patch' is interior_patch)")
 
 
-def interior_patch(image: np.ndarray, rows: np.ndarray, cols: np.ndarray, rng: np.random.Generator,
-                   darken: float = 0.45) -> np.ndarray:
+def interior_patch(
+    image: np.ndarray, rows: np.ndarray, cols: np.ndarray, rng: np.random.Generator, darken: float = 0.45
+) -> np.ndarray:
     """Colours of a random, darkened image patch laid over pixels ``(rows, cols)``: (n, 3) float32."""
     H, W = image.shape[:2]
     if rows.size == 0:

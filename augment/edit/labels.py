@@ -57,8 +57,13 @@ def state_vector(items: list[str] | tuple[str, ...]) -> np.ndarray:
     return s
 
 
-def build_labels(state: Raster, cars: list, edits: dict[int, dict], ignore_mask: np.ndarray | None = None,
-                 ignore_fraction: float = 0.5) -> list[CarLabel]:
+def build_labels(
+    state: Raster,
+    cars: list,
+    edits: dict[int, dict],
+    ignore_mask: np.ndarray | None = None,
+    ignore_fraction: float = 0.5,
+) -> list[CarLabel]:
     """Labels of every visible car.
 
     Args:
@@ -81,7 +86,7 @@ def build_labels(state: Raster, cars: list, edits: dict[int, dict], ignore_mask:
         if counts[i] == 0:
             continue
         mask = np.zeros((H, W), dtype=bool)
-        mask.ravel()[pix[starts[i]:starts[i + 1]]] = True
+        mask.ravel()[pix[starts[i] : starts[i + 1]]] = True
         e = edits.get(i)
         if e is not None and e["states"]:
             states = state_vector(e["states"])
@@ -94,9 +99,19 @@ def build_labels(state: Raster, cars: list, edits: dict[int, dict], ignore_mask:
         ignore = False
         if ignore_mask is not None:
             ignore = bool(np.count_nonzero(ignore_mask & mask) > ignore_fraction * counts[i])
-        labels.append(CarLabel(
-            car_index=i, car_id=int(car.car_id),
-            category=category_from_states(states),
-            states=states, bbox=bbox_from_mask(mask), area=int(counts[i]), mask=mask, part_mask=part_mask,
-            parts=parts, pose=np.asarray(car.pose, dtype=np.float64), ignore=ignore))
+        labels.append(
+            CarLabel(
+                car_index=i,
+                car_id=int(car.car_id),
+                category=category_from_states(states),
+                states=states,
+                bbox=bbox_from_mask(mask),
+                area=int(counts[i]),
+                mask=mask,
+                part_mask=part_mask,
+                parts=parts,
+                pose=np.asarray(car.pose, dtype=np.float64),
+                ignore=ignore,
+            )
+        )
     return labels

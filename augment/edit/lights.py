@@ -45,8 +45,14 @@ def lamp_colours(state_items: list[str] | tuple[str, ...]) -> dict[str, np.ndarr
     return colours
 
 
-def light_lamp(image: np.ndarray, rows: np.ndarray, cols: np.ndarray, colour: np.ndarray,
-               glow_mask: np.ndarray | None = None, strength: float = 1.0) -> None:
+def light_lamp(
+    image: np.ndarray,
+    rows: np.ndarray,
+    cols: np.ndarray,
+    colour: np.ndarray,
+    glow_mask: np.ndarray | None = None,
+    strength: float = 1.0,
+) -> None:
     """Light one lamp in place.
 
     Args:

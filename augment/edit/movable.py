@@ -89,8 +89,14 @@ def open_vertices(car: SceneCar, data: ModelData, motions: tuple[PartMotion, ...
     return v
 
 
-def render_opened(car: SceneCar, motions: tuple[PartMotion, ...], K: np.ndarray, height: int, width: int,
-                  pool: RasterPool | None = None) -> OpenedCar | None:
+def render_opened(
+    car: SceneCar,
+    motions: tuple[PartMotion, ...],
+    K: np.ndarray,
+    height: int,
+    width: int,
+    pool: RasterPool | None = None,
+) -> OpenedCar | None:
     """Render the opened car in a crop; None when nothing of it (closed or open) is in the image."""
     data = model_data(car)
     R, t = pose_to_rt(car.pose)
@@ -106,8 +112,17 @@ def render_opened(car: SceneCar, motions: tuple[PartMotion, ...], K: np.ndarray,
     face_part = np.where(fid >= 0, data.face_part[np.maximum(fid, 0)], np.int16(-2)).astype(np.int16)
     moved_ids = np.array([PART_INDEX[m.part] for m in motions], dtype=np.int16)
     moved = np.isin(face_part, moved_ids)
-    return OpenedCar(crop=crop, K=Kc, K_full=np.array(K, dtype=np.float64), raster=raster, face_part=face_part,
-                     moved=moved, vertices_closed=closed, vertices_open=opened, motions=tuple(motions))
+    return OpenedCar(
+        crop=crop,
+        K=Kc,
+        K_full=np.array(K, dtype=np.float64),
+        raster=raster,
+        face_part=face_part,
+        moved=moved,
+        vertices_closed=closed,
+        vertices_open=opened,
+        motions=tuple(motions),
+    )
 
 
 # ------------------------------------------------------------------------------------------- eqs. 3-4
@@ -138,7 +153,7 @@ def knn_fill(valid_xy: np.ndarray, valid_rgb: np.ndarray, hole_xy: np.ndarray, k
     if kq == 1:
         dist, idx = dist[:, None], idx[:, None]
     if kq == k + 1:
-        d_max = dist[:, k:k + 1]
+        d_max = dist[:, k : k + 1]
         dist, idx = dist[:, :k], idx[:, :k]
     else:  # fewer than K+1 valued pixels: the farthest one bounds the support
         d_max = dist[:, -1:] + 1.0
@@ -185,8 +200,16 @@ def _source_part_pixels(scene_raster: Raster, car_index: int, data: ModelData, c
     return rows, cols, scene_raster.depth[sl][rows, cols].astype(np.float64)
 
 
-def warp_forward_knn(image: np.ndarray, scene_raster: Raster, car_index: int, car: SceneCar, opened: OpenedCar,
-                     target: np.ndarray, bilateral: bool = True, timings: dict | None = None) -> np.ndarray:
+def warp_forward_knn(
+    image: np.ndarray,
+    scene_raster: Raster,
+    car_index: int,
+    car: SceneCar,
+    opened: OpenedCar,
+    target: np.ndarray,
+    bilateral: bool = True,
+    timings: dict | None = None,
+) -> np.ndarray:
     """Paper mode: eq. 1 -> eq. 2 -> z-tested splat -> KNN holes (eqs. 3-4) -> bilateral filter.
 
     Args:
@@ -230,8 +253,9 @@ def warp_forward_knn(image: np.ndarray, scene_raster: Raster, car_index: int, ca
         vr, vc = np.nonzero(hit)
         hr, hc = np.nonzero(holes)
         if vr.size:
-            out[hr, hc] = knn_fill(np.stack([vc, vr], 1).astype(np.float64), out[vr, vc],
-                                   np.stack([hc, hr], 1).astype(np.float64))
+            out[hr, hc] = knn_fill(
+                np.stack([vc, vr], 1).astype(np.float64), out[vr, vc], np.stack([hc, hr], 1).astype(np.float64)
+            )
         else:  # the part was not visible at all: nothing to warp, use the car's mean colour
             out[hr, hc] = _fallback_colour(img_crop, scene_raster, car_index, crop)
     if bilateral and target.any():
@@ -261,8 +285,15 @@ def _fallback_colour(img_crop: np.ndarray, scene_raster: Raster, car_index: int,
 # ------------------------------------------------------------------------------------------ inverse
 
 
-def warp_inverse(image: np.ndarray, scene_raster: Raster, car_index: int, car: SceneCar, opened: OpenedCar,
-                 target: np.ndarray, timings: dict | None = None) -> np.ndarray:
+def warp_inverse(
+    image: np.ndarray,
+    scene_raster: Raster,
+    car_index: int,
+    car: SceneCar,
+    opened: OpenedCar,
+    target: np.ndarray,
+    timings: dict | None = None,
+) -> np.ndarray:
     """Inverse mode: sample the source at the pre-motion position of every opened-part pixel.
 
     The pre-motion point of an opened-render pixel is the same surface point of the same face in the
@@ -316,9 +347,11 @@ def warp_inverse(image: np.ndarray, scene_raster: Raster, car_index: int, car: S
     hid = np.nonzero(~visible)[0]
     if hid.size:
         if vis.size:
-            out[rows[hid], cols[hid]] = knn_fill(np.stack([cols[vis], rows[vis]], 1).astype(np.float64),
-                                                 out[rows[vis], cols[vis]],
-                                                 np.stack([cols[hid], rows[hid]], 1).astype(np.float64))
+            out[rows[hid], cols[hid]] = knn_fill(
+                np.stack([cols[vis], rows[vis]], 1).astype(np.float64),
+                out[rows[vis], cols[vis]],
+                np.stack([cols[hid], rows[hid]], 1).astype(np.float64),
+            )
         else:
             out[rows[hid], cols[hid]] = _fallback_colour(image[crop.slices], scene_raster, car_index, crop)
     if timings is not None:
@@ -335,6 +368,7 @@ def _remap_rows(image: np.ndarray, mapx: np.ndarray, mapy: np.ndarray) -> np.nda
     step = 32000
     for s in range(0, n, step):
         e = min(n, s + step)
-        res[s:e] = cv2.remap(image, mapx[:, s:e], mapy[:, s:e], interpolation=cv2.INTER_LINEAR,
-                             borderMode=cv2.BORDER_REPLICATE)[0].astype(np.float32)
+        res[s:e] = cv2.remap(
+            image, mapx[:, s:e], mapy[:, s:e], interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+        )[0].astype(np.float32)
     return res

@@ -16,8 +16,17 @@ from augment.edit.lights import LIGHT_EVENTS
 from augment.edit.movable import WARPS, PartMotion
 from augment.vocab import LIGHT_STATE_PARTS, MOVABLE_PARTS
 
-SKIP_REASONS = ("not_sampled", "no_parts", "behind_camera", "too_small", "occluded", "truncated", "ignore",
-                "no_visible_part", "max_edits")
+SKIP_REASONS = (
+    "not_sampled",
+    "no_parts",
+    "behind_camera",
+    "too_small",
+    "occluded",
+    "truncated",
+    "ignore",
+    "no_visible_part",
+    "max_edits",
+)
 
 
 @dataclass
@@ -85,8 +94,11 @@ class EditConfig:
         bad = [e for e in self.light_events if e not in LIGHT_EVENTS]
         if bad:
             raise ValueError(f"EditConfig.light_events: unknown {bad}; expected {tuple(LIGHT_EVENTS)}")
-        for name, value, allowed in (("warp", self.warp, WARPS), ("interior", self.interior, INTERIOR_MODES),
-                                     ("envmap", self.envmap, ENVMAP_MODES)):
+        for name, value, allowed in (
+            ("warp", self.warp, WARPS),
+            ("interior", self.interior, INTERIOR_MODES),
+            ("envmap", self.envmap, ENVMAP_MODES),
+        ):
             if value not in allowed:
                 raise ValueError(f"EditConfig.{name}: {value!r}, expected one of {allowed}")
         lo, hi = self.angle_fraction
@@ -131,16 +143,26 @@ class CarStats:
     ignore_fraction: float = 0.0
 
 
-def draw_edit(car_index: int, parts, part_pixels: dict[str, int], config: EditConfig,
-              rng: np.random.Generator) -> CarEdit:
+def draw_edit(
+    car_index: int, parts, part_pixels: dict[str, int], config: EditConfig, rng: np.random.Generator
+) -> CarEdit:
     """Draw motions and lamps for one car (parts: its ``PartAnnotation``)."""
-    choosable = [p for p in config.parts if p in parts.parts and parts.parts[p].hinge is not None
-                 and part_pixels.get(p, 0) >= config.min_part_pixels]
+    choosable = [
+        p
+        for p in config.parts
+        if p in parts.parts and parts.parts[p].hinge is not None and part_pixels.get(p, 0) >= config.min_part_pixels
+    ]
     do_move = bool(choosable) and rng.random() < config.p_movable
     # A light event is drawn only if a lamp it lights is visible: the state must be seen in the image.
-    lamps = [e for e in config.light_events if any(
-        p in parts.parts and part_pixels.get(p, 0) >= config.min_lamp_pixels
-        for item in LIGHT_EVENTS[e] for p in LIGHT_STATE_PARTS[item])]
+    lamps = [
+        e
+        for e in config.light_events
+        if any(
+            p in parts.parts and part_pixels.get(p, 0) >= config.min_lamp_pixels
+            for item in LIGHT_EVENTS[e]
+            for p in LIGHT_STATE_PARTS[item]
+        )
+    ]
     has_lamps = bool(lamps)
     do_light = has_lamps and bool(lamps) and rng.random() < config.p_lights
     if not do_move and not do_light:
@@ -162,8 +184,9 @@ def draw_edit(car_index: int, parts, part_pixels: dict[str, int], config: EditCo
     return CarEdit(car_index=car_index, motions=tuple(motions), light_items=light_items)
 
 
-def plan_edits(scene, stats: list[CarStats], config: EditConfig, rng: np.random.Generator
-               ) -> tuple[list[CarEdit], Counter]:
+def plan_edits(
+    scene, stats: list[CarStats], config: EditConfig, rng: np.random.Generator
+) -> tuple[list[CarEdit], Counter]:
     """Choose the cars to edit and draw their edits.
 
     Returns:
@@ -172,8 +195,13 @@ def plan_edits(scene, stats: list[CarStats], config: EditConfig, rng: np.random.
     reasons: Counter = Counter()
     if config.pixels_at_width:
         a = config.pixel_scale(scene.size[1])
-        config = replace(config, pixels_at_width=None, min_area=config.min_area * a,
-                         min_part_pixels=config.min_part_pixels * a, min_lamp_pixels=config.min_lamp_pixels * a)
+        config = replace(
+            config,
+            pixels_at_width=None,
+            min_area=config.min_area * a,
+            min_part_pixels=config.min_part_pixels * a,
+            min_lamp_pixels=config.min_lamp_pixels * a,
+        )
     eligible = []
     for i, (car, st) in enumerate(zip(scene.cars, stats)):
         if car.parts is None or not car.parts.parts:
@@ -183,7 +211,8 @@ def plan_edits(scene, stats: list[CarStats], config: EditConfig, rng: np.random.
         elif st.visible_pixels < config.min_area:
             reasons["too_small"] += 1
         elif car.visible_rate < config.min_visible_rate or (
-                st.own_pixels > 0 and st.visible_pixels < config.min_visible_fraction * st.own_pixels):
+            st.own_pixels > 0 and st.visible_pixels < config.min_visible_fraction * st.own_pixels
+        ):
             reasons["occluded"] += 1
         elif st.truncation > config.max_truncation:
             reasons["truncated"] += 1

@@ -113,8 +113,10 @@ def _build_model_data(vertices: np.ndarray, faces: np.ndarray, parts: PartAnnota
     if parts is not None:
         for name, part in parts.parts.items():
             if part.faces.size and part.faces.max() >= n_faces:
-                raise ValueError(f"part annotation {parts.model!r}: parts.{name}.faces has index "
-                                 f"{int(part.faces.max())}, the model has {n_faces} faces")
+                raise ValueError(
+                    f"part annotation {parts.model!r}: parts.{name}.faces has index "
+                    f"{int(part.faces.max())}, the model has {n_faces} faces"
+                )
             face_part[part.faces] = PART_INDEX[name]
             part_faces[name] = part.faces.astype(np.int64)
     new_vertices = [vertices]
@@ -135,8 +137,15 @@ def _build_model_data(vertices: np.ndarray, faces: np.ndarray, parts: PartAnnota
     norm = np.linalg.norm(normals, axis=1, keepdims=True)
     normals = normals / np.maximum(norm, 1e-20)
     centre = 0.5 * (vertices.min(0) + vertices.max(0))
-    return ModelData(vertices=split, faces=np.ascontiguousarray(new_faces), face_part=face_part,
-                     part_faces=part_faces, part_vertices=part_vertices, face_normals=normals, centre=centre)
+    return ModelData(
+        vertices=split,
+        faces=np.ascontiguousarray(new_faces),
+        face_part=face_part,
+        part_faces=part_faces,
+        part_vertices=part_vertices,
+        face_normals=normals,
+        centre=centre,
+    )
 
 
 class _ModelCache:
@@ -247,8 +256,9 @@ class Crop:
         return Kc
 
 
-def projected_crop(points_cam: np.ndarray, K: np.ndarray, height: int, width: int, margin: int = 2,
-                   near: float = 0.05) -> Crop:
+def projected_crop(
+    points_cam: np.ndarray, K: np.ndarray, height: int, width: int, margin: int = 2, near: float = 0.05
+) -> Crop:
     """Image window covering the projection of camera-frame points, clipped to the image.
 
     Points behind ``near`` are ignored; if some are behind and some in front, the projection of a mesh

@@ -60,8 +60,12 @@ _ANNY_TO_BODY = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
 #: Adult phenotype ranges sampled for the shape basis (anny's "age" 2/3 is "young", 1.0 "old").
 PHENOTYPE_RANGES = {
-    "gender": (0.0, 1.0), "age": (0.67, 0.95), "muscle": (0.2, 0.8),
-    "weight": (0.2, 0.85), "height": (0.3, 0.6), "proportions": (0.3, 0.7),
+    "gender": (0.0, 1.0),
+    "age": (0.67, 0.95),
+    "muscle": (0.2, 0.8),
+    "weight": (0.2, 0.85),
+    "height": (0.3, 0.6),
+    "proportions": (0.3, 0.7),
 }
 
 
@@ -94,13 +98,16 @@ def _import_anny():
     except ImportError as e:  # pragma: no cover - depends on the environment
         raise ImportError(
             "building the human body asset needs the 'anny' package (pip install anny; Apache-2.0 code, "
-            f"CC0 MakeHuman assets): {e}") from e
+            f"CC0 MakeHuman assets): {e}"
+        ) from e
     import anny
+
     return anny
 
 
-def _regions(rest: np.ndarray, labels: list[str], skin_idx: np.ndarray, skin_w: np.ndarray,
-             heads: np.ndarray) -> np.ndarray:
+def _regions(
+    rest: np.ndarray, labels: list[str], skin_idx: np.ndarray, skin_w: np.ndarray, heads: np.ndarray
+) -> np.ndarray:
     """(V,) uint8 region per vertex from its dominant bone and its height (body frame)."""
     dominant = np.array(labels, dtype=object)[skin_idx[np.arange(len(skin_idx)), np.argmax(skin_w, axis=1)]]
     region = np.full(len(rest), REGION_INDEX["upper"], dtype=np.uint8)
@@ -132,6 +139,7 @@ def _regions(rest: np.ndarray, labels: list[str], skin_idx: np.ndarray, skin_w: 
 def _uv_region_atlas(uv: np.ndarray, face_uv: np.ndarray, face_region: np.ndarray, size: int) -> np.ndarray:
     """(size, size) uint8 region per texel: rasterise the UV triangles (row 0 = v 1)."""
     from augment.raster import rasterize
+
     pts = np.column_stack([uv[:, 0] * size - 0.5, (1.0 - uv[:, 1]) * size - 0.5, np.ones(len(uv))])
     r = rasterize(pts, face_uv, np.eye(3), size, size, near=1e-3)
     atlas = np.full((size, size), REGION_INDEX["upper"], dtype=np.uint8)
@@ -139,6 +147,7 @@ def _uv_region_atlas(uv: np.ndarray, face_uv: np.ndarray, face_region: np.ndarra
     atlas[covered] = face_region[r.face_id[covered]]
     # Dilate labels into the gaps between UV islands so bilinear/nearest lookups at seams stay in-region.
     import cv2
+
     filled = covered.copy()
     for _ in range(4):
         grown = cv2.dilate(atlas, np.ones((3, 3), np.uint8))
@@ -153,8 +162,7 @@ def _build_key(samples: int, components: int, top_k: int, seed: int) -> str:
     return f"v{ASSET_VERSION} samples={samples} components={components} top_k={top_k} seed={seed}"
 
 
-def asset_is_current(path: str | Path, samples: int = 48, components: int = 8, top_k: int = 6,
-                     seed: int = 0) -> bool:
+def asset_is_current(path: str | Path, samples: int = 48, components: int = 8, top_k: int = 6, seed: int = 0) -> bool:
     """True when ``path`` holds an asset of this version built with these options and the installed anny
     (or, without anny installed, any anny: the file is all the per-sample path needs)."""
     p = Path(path)
@@ -170,13 +178,20 @@ def asset_is_current(path: str | Path, samples: int = 48, components: int = 8, t
         return False
     try:
         from importlib.metadata import PackageNotFoundError, version
+
         return source == f"anny {version('anny')}"
     except PackageNotFoundError:
         return True
 
 
-def build_asset(out: str | Path | None = None, samples: int = 48, components: int = 8, top_k: int = 6,
-                seed: int = 0, verbose: bool = True) -> Path:
+def build_asset(
+    out: str | Path | None = None,
+    samples: int = 48,
+    components: int = 8,
+    top_k: int = 6,
+    seed: int = 0,
+    verbose: bool = True,
+) -> Path:
     """Export anny to ``out`` (default :func:`default_asset_path`) and return the path.
 
     Args:
@@ -213,7 +228,7 @@ def build_asset(out: str | Path | None = None, samples: int = 48, components: in
     _, s, vt = np.linalg.svd(stacked - mean, full_matrices=False)
     std = s[:components] / np.sqrt(max(samples - 1, 1))
     basis = (vt[:components] * std[:, None]).reshape(components, V + J, 3)
-    explained = float((s[:components] ** 2).sum() / (s ** 2).sum())
+    explained = float((s[:components] ** 2).sum() / (s**2).sum())
     mean = mean.reshape(V + J, 3)
 
     w_all = model.vertex_bone_weights.double().numpy()
@@ -236,21 +251,34 @@ def build_asset(out: str | Path | None = None, samples: int = 48, components: in
     kp_weight = np.concatenate([kp_w[k, r] / kp_w[k, r].sum() for k, r in enumerate(rows)]).astype(np.float32)
 
     vertex_region = _regions(mean[:V], labels, skin_i, skin_w, mean[V:])
-    face_region = np.array([np.bincount(vertex_region[f], minlength=len(REGIONS)).argmax() for f in faces],
-                           dtype=np.uint8)
+    face_region = np.array(
+        [np.bincount(vertex_region[f], minlength=len(REGIONS)).argmax() for f in faces], dtype=np.uint8
+    )
     uv_region = _uv_region_atlas(uv, face_uv, face_region, UV_ATLAS_SIZE)
 
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp.npz")
     np.savez_compressed(
-        tmp, version=np.int32(ASSET_VERSION), source=np.str_(f"anny {anny.__version__}"),
-        rest_vertices=mean[:V].astype(np.float32), bone_heads=mean[V:].astype(np.float32),
-        shape_basis=basis.astype(np.float32), shape_std=std.astype(np.float32),
-        bone_parents=parents, bone_labels=np.array(labels), faces=faces, uv=uv, face_uv=face_uv,
-        skin_indices=skin_i.astype(np.int16), skin_weights=skin_w.astype(np.float32),
-        keypoint_ptr=ptr, keypoint_index=kp_index, keypoint_weight=kp_weight,
+        tmp,
+        version=np.int32(ASSET_VERSION),
+        source=np.str_(f"anny {anny.__version__}"),
+        rest_vertices=mean[:V].astype(np.float32),
+        bone_heads=mean[V:].astype(np.float32),
+        shape_basis=basis.astype(np.float32),
+        shape_std=std.astype(np.float32),
+        bone_parents=parents,
+        bone_labels=np.array(labels),
+        faces=faces,
+        uv=uv,
+        face_uv=face_uv,
+        skin_indices=skin_i.astype(np.int16),
+        skin_weights=skin_w.astype(np.float32),
+        keypoint_ptr=ptr,
+        keypoint_index=kp_index,
+        keypoint_weight=kp_weight,
         keypoint_labels=np.array(regressor.labels[:17]),
-        vertex_region=vertex_region, uv_region=uv_region,
+        vertex_region=vertex_region,
+        uv_region=uv_region,
         build_key=np.str_(_build_key(samples, components, top_k, seed)),
     )
     os.replace(tmp, out)
@@ -259,10 +287,12 @@ def build_asset(out: str | Path | None = None, samples: int = 48, components: in
     for f in LICENSE_DIR.iterdir():
         shutil.copy(f, lic / f.name)
     if verbose:
-        print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB) in {time.perf_counter() - t0:.1f} s: "
-              f"V={V} F={len(faces)} J={J}, {components} shape components explain {explained:.1%}, "
-              f"top-{top_k} skinning keeps >= {kept.min():.3f} of the weight; stature {stature.min():.2f}-"
-              f"{stature.max():.2f} m (mean {stature.mean():.2f})")
+        print(
+            f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB) in {time.perf_counter() - t0:.1f} s: "
+            f"V={V} F={len(faces)} J={J}, {components} shape components explain {explained:.1%}, "
+            f"top-{top_k} skinning keeps >= {kept.min():.3f} of the weight; stature {stature.min():.2f}-"
+            f"{stature.max():.2f} m (mean {stature.mean():.2f})"
+        )
     return out
 
 
@@ -271,8 +301,10 @@ def ensure_asset(path: str | Path | None = None) -> Path:
     p = Path(path) if path else default_asset_path()
     if not p.exists():
         if p.name == BODY_ASSETS["smplx"] or (not path and os.environ.get("VUSNET_HUMAN_BODY") == "smplx"):
-            raise FileNotFoundError(f"{p}: SMPL-X body asset missing; convert the SMPL-X model first with "
-                                    "'python -m augment.human.asset build source=smplx model_path=SMPLX_NEUTRAL.npz'")
+            raise FileNotFoundError(
+                f"{p}: SMPL-X body asset missing; convert the SMPL-X model first with "
+                "'python -m augment.human.asset build source=smplx model_path=SMPLX_NEUTRAL.npz'"
+            )
         build_asset(p)
     return p
 
@@ -280,10 +312,12 @@ def ensure_asset(path: str | Path | None = None) -> Path:
 def main(argv: list[str] | None = None) -> None:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] != "build":
-        raise SystemExit("usage: python -m augment.human.asset build [out=FILE] [samples=48] [components=8] "
-                         "[top_k=6] [seed=0] [force=false]\n"
-                         "       python -m augment.human.asset build source=smplx model_path=SMPLX_NEUTRAL.npz "
-                         "[out=FILE] [components=10] [top_k=4] [force=false]")
+        raise SystemExit(
+            "usage: python -m augment.human.asset build [out=FILE] [samples=48] [components=8] "
+            "[top_k=6] [seed=0] [force=false]\n"
+            "       python -m augment.human.asset build source=smplx model_path=SMPLX_NEUTRAL.npz "
+            "[out=FILE] [components=10] [top_k=4] [force=false]"
+        )
     opts: dict[str, str] = {}
     for a in argv[1:]:
         if "=" not in a:
@@ -293,6 +327,7 @@ def main(argv: list[str] | None = None) -> None:
     source = opts.pop("source", "anny")
     if source == "smplx":
         from augment.human.smplx_adapter import build_from_options
+
         build_from_options(opts)
         return
     if source != "anny":
@@ -300,8 +335,12 @@ def main(argv: list[str] | None = None) -> None:
     for k in opts:
         if k not in ("out", "samples", "components", "top_k", "seed", "force"):
             raise SystemExit(f"unknown option {k!r}; options: source, out, samples, components, top_k, seed, force")
-    kw = dict(samples=int(opts.get("samples", 48)), components=int(opts.get("components", 8)),
-              top_k=int(opts.get("top_k", 6)), seed=int(opts.get("seed", 0)))
+    kw = dict(
+        samples=int(opts.get("samples", 48)),
+        components=int(opts.get("components", 8)),
+        top_k=int(opts.get("top_k", 6)),
+        seed=int(opts.get("seed", 0)),
+    )
     out = Path(opts["out"]) if opts.get("out") else default_asset_path("anny")
     force = opts.get("force", "false").lower() in ("1", "true", "yes")
     if not force and asset_is_current(out, **kw):

@@ -27,9 +27,23 @@ from augment.human.asset import REGION_INDEX, REGIONS, ensure_asset
 
 #: COCO-17 keypoint names, in COCO order.
 COCO_KEYPOINTS: tuple[str, ...] = (
-    "nose", "left_eye", "right_eye", "left_ear", "right_ear", "left_shoulder", "right_shoulder",
-    "left_elbow", "right_elbow", "left_wrist", "right_wrist", "left_hip", "right_hip", "left_knee",
-    "right_knee", "left_ankle", "right_ankle",
+    "nose",
+    "left_eye",
+    "right_eye",
+    "left_ear",
+    "right_ear",
+    "left_shoulder",
+    "right_shoulder",
+    "left_elbow",
+    "right_elbow",
+    "left_wrist",
+    "right_wrist",
+    "left_hip",
+    "right_hip",
+    "left_knee",
+    "right_knee",
+    "left_ankle",
+    "right_ankle",
 )
 #: Index pairs swapped by a left/right mirror of the keypoints.
 COCO_FLIP = (0, 2, 1, 4, 3, 6, 5, 8, 7, 10, 9, 12, 11, 14, 13, 16, 15)
@@ -43,11 +57,20 @@ def rotvec_to_matrix(rotvec: np.ndarray) -> np.ndarray:
     x, y, z = k[..., 0], k[..., 1], k[..., 2]
     c, s = np.cos(theta[..., 0]), np.sin(theta[..., 0])
     C = 1.0 - c
-    R = np.stack([
-        c + x * x * C, x * y * C - z * s, x * z * C + y * s,
-        y * x * C + z * s, c + y * y * C, y * z * C - x * s,
-        z * x * C - y * s, z * y * C + x * s, c + z * z * C,
-    ], axis=-1).reshape(r.shape[:-1] + (3, 3))
+    R = np.stack(
+        [
+            c + x * x * C,
+            x * y * C - z * s,
+            x * z * C + y * s,
+            y * x * C + z * s,
+            c + y * y * C,
+            y * z * C - x * s,
+            z * x * C - y * s,
+            z * y * C + x * s,
+            c + z * z * C,
+        ],
+        axis=-1,
+    ).reshape(r.shape[:-1] + (3, 3))
     return R
 
 
@@ -90,8 +113,14 @@ class PosedBody:
         """The same body under the rigid map ``x -> R x + t`` (e.g. body frame -> car or camera frame)."""
         R = np.asarray(R, dtype=np.float64)
         t = np.asarray(t, dtype=np.float64)
-        return PosedBody(self.vertices @ R.T + t, self.joints @ R.T + t, R @ self.world_rotations,
-                         self.rotations, self.rest_heads, self.keypoints @ R.T + t)
+        return PosedBody(
+            self.vertices @ R.T + t,
+            self.joints @ R.T + t,
+            R @ self.world_rotations,
+            self.rotations,
+            self.rest_heads,
+            self.keypoints @ R.T + t,
+        )
 
 
 class BodyModel:
@@ -106,13 +135,29 @@ class BodyModel:
         self.path = ensure_asset(path)
         with np.load(self.path, allow_pickle=False) as z:
             d = {k: z[k] for k in z.files}
-        need = ("rest_vertices", "bone_heads", "shape_basis", "bone_parents", "bone_labels", "faces", "uv",
-                "face_uv", "skin_indices", "skin_weights", "keypoint_ptr", "keypoint_index", "keypoint_weight",
-                "vertex_region", "uv_region")
+        need = (
+            "rest_vertices",
+            "bone_heads",
+            "shape_basis",
+            "bone_parents",
+            "bone_labels",
+            "faces",
+            "uv",
+            "face_uv",
+            "skin_indices",
+            "skin_weights",
+            "keypoint_ptr",
+            "keypoint_index",
+            "keypoint_weight",
+            "vertex_region",
+            "uv_region",
+        )
         missing = [k for k in need if k not in d]
         if missing:
-            raise ValueError(f"{self.path}: body asset lacks fields {missing}; rebuild it with "
-                             "'python -m augment.human.asset build'")
+            raise ValueError(
+                f"{self.path}: body asset lacks fields {missing}; rebuild it with "
+                "'python -m augment.human.asset build'"
+            )
         self.rest_vertices = d["rest_vertices"].astype(np.float64)
         self.rest_heads = d["bone_heads"].astype(np.float64)
         self.shape_basis = d["shape_basis"].astype(np.float64)
@@ -175,8 +220,9 @@ class BodyModel:
         """(J, 3, 3) identity rotations: the rest pose."""
         return np.broadcast_to(np.eye(3), (self.num_bones, 3, 3)).copy()
 
-    def forward_kinematics(self, rotations: np.ndarray, heads: np.ndarray,
-                           translation: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def forward_kinematics(
+        self, rotations: np.ndarray, heads: np.ndarray, translation: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """World rotations ``W`` (J, 3, 3) and posed heads ``p`` (J, 3) (see the module docstring)."""
         D = np.asarray(rotations, dtype=np.float64)
         J = self.num_bones
@@ -194,8 +240,14 @@ class BodyModel:
             p[j] = p[q] + W[q] @ offsets[j]
         return W, p
 
-    def skin(self, rest_vertices: np.ndarray, heads: np.ndarray, W: np.ndarray, p: np.ndarray,
-             vertex_ids: np.ndarray | None = None) -> np.ndarray:
+    def skin(
+        self,
+        rest_vertices: np.ndarray,
+        heads: np.ndarray,
+        W: np.ndarray,
+        p: np.ndarray,
+        vertex_ids: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Linear-blend skinning of (a subset of) the rest vertices -> (N, 3) float64."""
         idx = self.skin_indices if vertex_ids is None else self.skin_indices[vertex_ids]
         w = self.skin_weights if vertex_ids is None else self.skin_weights[vertex_ids]
@@ -211,8 +263,9 @@ class BodyModel:
         np.add.at(out, self._kp_rows, vertices[self.keypoint_index] * self.keypoint_weight[:, None])
         return out
 
-    def pose(self, rotations: np.ndarray, betas: np.ndarray | None = None,
-             translation: np.ndarray | None = None) -> PosedBody:
+    def pose(
+        self, rotations: np.ndarray, betas: np.ndarray | None = None, translation: np.ndarray | None = None
+    ) -> PosedBody:
         """Shape, pose and skin the body (body frame).
 
         Args:
@@ -225,8 +278,9 @@ class BodyModel:
         verts = self.skin(rest_v, heads, W, p)
         return PosedBody(verts, p, W, np.asarray(rotations, dtype=np.float64), heads, self.keypoints(verts))
 
-    def palm(self, side: str, heads: np.ndarray, W: np.ndarray, p: np.ndarray,
-             betas_rest_palm: np.ndarray | None = None) -> np.ndarray:
+    def palm(
+        self, side: str, heads: np.ndarray, W: np.ndarray, p: np.ndarray, betas_rest_palm: np.ndarray | None = None
+    ) -> np.ndarray:
         """(3,) posed palm centre of hand ``side`` ('L' or 'R'), carried rigidly by the wrist bone."""
         j = self.bone(f"wrist.{side}")
         rest = self.palm_point_rest(side, heads) if betas_rest_palm is None else betas_rest_palm
@@ -248,8 +302,12 @@ class BodyModel:
 
     def hand_vertices(self, side: str, min_weight: float = 0.3) -> np.ndarray:
         """Vertices of hand ``side`` ('L'/'R'): wrist, metacarpals, fingers and the forearm's twist bone."""
-        sel = np.array([lbl.endswith(f".{side}") and lbl.startswith(("wrist", "finger", "metacarpal", "lowerarm02"))
-                        for lbl in self.bone_labels])
+        sel = np.array(
+            [
+                lbl.endswith(f".{side}") and lbl.startswith(("wrist", "finger", "metacarpal", "lowerarm02"))
+                for lbl in self.bone_labels
+            ]
+        )
         w = (self.skin_weights * sel[self.skin_indices]).sum(1)
         return np.nonzero(w >= min_weight)[0]
 

@@ -46,21 +46,21 @@ class Keyframe:
     """One pose of a motion; every angle in degrees (see the module docstring)."""
 
     t: float
-    torso_pitch: float = 0.0   # forward bend, split over the five spine bones
-    torso_yaw: float = 0.0     # twist towards the primary side (+)
-    head_pitch: float = 0.0    # look down (+)
-    primary_flex: float = 10.0   # arm raised forwards (0 = hanging)
-    primary_abd: float = 8.0     # arm raised sideways, away from the body
+    torso_pitch: float = 0.0  # forward bend, split over the five spine bones
+    torso_yaw: float = 0.0  # twist towards the primary side (+)
+    head_pitch: float = 0.0  # look down (+)
+    primary_flex: float = 10.0  # arm raised forwards (0 = hanging)
+    primary_abd: float = 8.0  # arm raised sideways, away from the body
     primary_elbow: float = 15.0  # elbow flexion
     secondary_flex: float = 10.0
     secondary_abd: float = 8.0
     secondary_elbow: float = 15.0
-    lead_hip: float = 0.0      # hip flexion (thigh forwards)
-    lead_knee: float = 0.0     # knee flexion
+    lead_hip: float = 0.0  # hip flexion (thigh forwards)
+    lead_knee: float = 0.0  # knee flexion
     trail_hip: float = 0.0
     trail_knee: float = 0.0
-    step: float = 0.0          # metres the body moves along its facing during the motion
-    primary_ik: float = 1.0    # > 0.5: the primary hand is brought to the part target by IK
+    step: float = 0.0  # metres the body moves along its facing during the motion
+    primary_ik: float = 1.0  # > 0.5: the primary hand is brought to the part target by IK
     secondary_ik: float = 0.0  # > 0.5: the secondary hand has a target too (engine bay)
 
 
@@ -92,34 +92,95 @@ class Motion:
 
 _PLACE_LUGGAGE = [
     Keyframe(0.0, torso_pitch=5, secondary_flex=8, secondary_abd=12, secondary_elbow=8, head_pitch=10),
-    Keyframe(0.5, torso_pitch=12, secondary_flex=45, secondary_abd=10, secondary_elbow=35, head_pitch=15,
-             lead_knee=10, trail_knee=10),
-    Keyframe(1.0, torso_pitch=22, secondary_flex=78, secondary_abd=6, secondary_elbow=20, head_pitch=20,
-             lead_hip=5, trail_knee=8, step=0.05),
+    Keyframe(
+        0.5,
+        torso_pitch=12,
+        secondary_flex=45,
+        secondary_abd=10,
+        secondary_elbow=35,
+        head_pitch=15,
+        lead_knee=10,
+        trail_knee=10,
+    ),
+    Keyframe(
+        1.0,
+        torso_pitch=22,
+        secondary_flex=78,
+        secondary_abd=6,
+        secondary_elbow=20,
+        head_pitch=20,
+        lead_hip=5,
+        trail_knee=8,
+        step=0.05,
+    ),
 ]
 
 MOTIONS: dict[str, Motion] = {
-    "get_in": Motion("get_in", [
-        Keyframe(0.0, torso_pitch=5, head_pitch=5),
-        Keyframe(0.5, torso_pitch=18, head_pitch=15, lead_hip=25, lead_knee=35, trail_knee=8, step=0.05),
-        Keyframe(1.0, torso_pitch=30, head_pitch=20, lead_hip=45, lead_knee=60, trail_knee=15,
-                 secondary_flex=25, secondary_elbow=35, step=0.1),
-    ]),
-    "get_out": Motion("get_out", [
-        Keyframe(0.0, torso_pitch=30, head_pitch=10, lead_hip=55, lead_knee=70, trail_hip=50, trail_knee=65,
-                 secondary_flex=20, secondary_elbow=40),
-        Keyframe(0.5, torso_pitch=18, head_pitch=5, lead_hip=30, lead_knee=35, trail_hip=20, trail_knee=25,
-                 step=0.1),
-        Keyframe(1.0, torso_pitch=4, lead_hip=15, lead_knee=10, trail_hip=-5, trail_knee=5, step=0.25),
-    ]),
+    "get_in": Motion(
+        "get_in",
+        [
+            Keyframe(0.0, torso_pitch=5, head_pitch=5),
+            Keyframe(0.5, torso_pitch=18, head_pitch=15, lead_hip=25, lead_knee=35, trail_knee=8, step=0.05),
+            Keyframe(
+                1.0,
+                torso_pitch=30,
+                head_pitch=20,
+                lead_hip=45,
+                lead_knee=60,
+                trail_knee=15,
+                secondary_flex=25,
+                secondary_elbow=35,
+                step=0.1,
+            ),
+        ],
+    ),
+    "get_out": Motion(
+        "get_out",
+        [
+            Keyframe(
+                0.0,
+                torso_pitch=30,
+                head_pitch=10,
+                lead_hip=55,
+                lead_knee=70,
+                trail_hip=50,
+                trail_knee=65,
+                secondary_flex=20,
+                secondary_elbow=40,
+            ),
+            Keyframe(
+                0.5, torso_pitch=18, head_pitch=5, lead_hip=30, lead_knee=35, trail_hip=20, trail_knee=25, step=0.1
+            ),
+            Keyframe(1.0, torso_pitch=4, lead_hip=15, lead_knee=10, trail_hip=-5, trail_knee=5, step=0.25),
+        ],
+    ),
     "place_luggage": Motion("place_luggage", _PLACE_LUGGAGE, luggage=True),
     "remove_luggage": Motion("remove_luggage", _PLACE_LUGGAGE, luggage=True, reverse=True),
-    "repair_engine": Motion("repair_engine", [
-        Keyframe(0.0, torso_pitch=40, head_pitch=20, lead_knee=8, trail_knee=8, secondary_ik=0.0,
-                 secondary_flex=35, secondary_elbow=40),
-        Keyframe(1.0, torso_pitch=60, head_pitch=25, lead_knee=12, trail_knee=12, lead_hip=5, trail_hip=5,
-                 secondary_ik=1.0),
-    ]),
+    "repair_engine": Motion(
+        "repair_engine",
+        [
+            Keyframe(
+                0.0,
+                torso_pitch=40,
+                head_pitch=20,
+                lead_knee=8,
+                trail_knee=8,
+                secondary_ik=0.0,
+                secondary_flex=35,
+                secondary_elbow=40,
+            ),
+            Keyframe(
+                1.0,
+                torso_pitch=60,
+                head_pitch=25,
+                lead_knee=12,
+                trail_knee=12,
+                lead_hip=5,
+                trail_hip=5,
+                secondary_ik=1.0,
+            ),
+        ],
+    ),
 }
 
 
@@ -144,8 +205,14 @@ class MotionSample:
     extra: dict = field(default_factory=dict)
 
 
-def sample_motion(name: str, rng: np.random.Generator, num_shape: int, primary: str | None = None,
-                  jitter_deg: float = 6.0, shape_clip: float = 1.5) -> MotionSample:
+def sample_motion(
+    name: str,
+    rng: np.random.Generator,
+    num_shape: int,
+    primary: str | None = None,
+    jitter_deg: float = 6.0,
+    shape_clip: float = 1.5,
+) -> MotionSample:
     """Sample a frame of motion ``name``: phase with a random timing warp, angle jitter, body shape, hand.
 
     Timing: ``phase = u ** gamma`` with ``u ~ U(0, 1)`` and ``gamma ~ logU(0.6, 1.6)``, i.e. per-sample
@@ -227,10 +294,26 @@ def frame_rotations(body: BodyModel, frame: Keyframe, primary: str, heads: np.nd
 #: no counterpart worth driving and are dropped. SMPL's three spine joints drive spine04/03/01 and the
 #: remaining spine bones stay straight; SMPL's neck drives neck01.
 SMPL_TO_BODY: dict[int, str] = {
-    0: "root", 1: "upperleg01.L", 2: "upperleg01.R", 3: "spine04", 4: "lowerleg01.L", 5: "lowerleg01.R",
-    6: "spine03", 7: "foot.L", 8: "foot.R", 9: "spine01", 12: "neck01", 13: "clavicle.L", 14: "clavicle.R",
-    15: "head", 16: "upperarm01.L", 17: "upperarm01.R", 18: "lowerarm01.L", 19: "lowerarm01.R",
-    20: "wrist.L", 21: "wrist.R",
+    0: "root",
+    1: "upperleg01.L",
+    2: "upperleg01.R",
+    3: "spine04",
+    4: "lowerleg01.L",
+    5: "lowerleg01.R",
+    6: "spine03",
+    7: "foot.L",
+    8: "foot.R",
+    9: "spine01",
+    12: "neck01",
+    13: "clavicle.L",
+    14: "clavicle.R",
+    15: "head",
+    16: "upperarm01.L",
+    17: "upperarm01.R",
+    18: "lowerarm01.L",
+    19: "lowerarm01.R",
+    20: "wrist.L",
+    21: "wrist.R",
 }
 
 
@@ -265,8 +348,9 @@ def load_smpl_sequence(path: str | Path, track: int | None = None) -> np.ndarray
     return pose
 
 
-def smpl_to_rotations(body: BodyModel, smpl_pose: np.ndarray, heads: np.ndarray | None = None,
-                      keep_global: bool = False) -> np.ndarray:
+def smpl_to_rotations(
+    body: BodyModel, smpl_pose: np.ndarray, heads: np.ndarray | None = None, keep_global: bool = False
+) -> np.ndarray:
     """(T, J, 3, 3) body rotations from (T, 72) SMPL axis-angle poses (approximate retargeting).
 
     SMPL's joint rotations are local, in rest-world axes (x left, y up, z forward), like the body's, but

@@ -122,9 +122,17 @@ class CarCollider:
             of ``voxel``); only the part's samples and the free space behind it are built then.
     """
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray, part_faces: np.ndarray | None = None,
-                 hinge_origin=None, hinge_direction=None, voxel: float = 0.03, opening_depth: float = 0.0,
-                 solid: CarSolid | None = None):
+    def __init__(
+        self,
+        vertices: np.ndarray,
+        faces: np.ndarray,
+        part_faces: np.ndarray | None = None,
+        hinge_origin=None,
+        hinge_direction=None,
+        voxel: float = 0.03,
+        opening_depth: float = 0.0,
+        solid: CarSolid | None = None,
+    ):
         v = np.asarray(vertices, dtype=np.float64)
         f = np.asarray(faces, dtype=np.int64)
         if solid is None:
@@ -155,8 +163,9 @@ class CarCollider:
                     not_part[q[:, 0], q[:, 1], q[:, 2]] = False
                     self._free = (off, ndimage.distance_transform_edt(not_part) * voxel < opening_depth)
         # Sliding-midpoint tree (no median balancing): same exact nearest distances, built and queried faster.
-        self._tree = (cKDTree(self.part_points, balanced_tree=False, compact_nodes=False)
-                      if len(self.part_points) else None)
+        self._tree = (
+            cKDTree(self.part_points, balanced_tree=False, compact_nodes=False) if len(self.part_points) else None
+        )
         self.angle = 0.0
 
     def set_angle(self, angle: float) -> None:
@@ -205,13 +214,13 @@ class PlacementConfig:
     """Placement parameters (metres, degrees)."""
 
     max_tries: int = 24
-    tolerance: float = 0.02           # allowed penetration depth / clearance to the opened part
-    ik_tolerance: float = 0.02        # the palm must end this close to its target
-    collision_stride: int = 3         # test every n-th body vertex
+    tolerance: float = 0.02  # allowed penetration depth / clearance to the opened part
+    ik_tolerance: float = 0.02  # the palm must end this close to its target
+    collision_stride: int = 3  # test every n-th body vertex
     door_grip_height: tuple[float, float] = (0.85, 1.15)  # above ground
-    door_lateral: tuple[float, float] = (0.30, 0.55)      # body centre outside the car's side
-    rear_gap: tuple[float, float] = (0.18, 0.35)          # behind the rear bumper
-    front_gap: tuple[float, float] = (0.10, 0.22)         # in front of the front bumper
+    door_lateral: tuple[float, float] = (0.30, 0.55)  # body centre outside the car's side
+    rear_gap: tuple[float, float] = (0.18, 0.35)  # behind the rear bumper
+    front_gap: tuple[float, float] = (0.10, 0.22)  # in front of the front bumper
     yaw_jitter_deg: float = 15.0
 
 
@@ -248,13 +257,35 @@ def box_mesh(size: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """An axis-aligned box centred at the origin: (8, 3) vertices, (12, 3) outward-wound faces."""
     s = np.asarray(size, dtype=np.float64) / 2
     v = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64) * s
-    f = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
-                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]], dtype=np.int64)
+    f = np.array(
+        [
+            [0, 1, 3],
+            [0, 3, 2],
+            [4, 6, 7],
+            [4, 7, 5],
+            [0, 4, 5],
+            [0, 5, 1],
+            [2, 3, 7],
+            [2, 7, 6],
+            [0, 2, 6],
+            [0, 6, 4],
+            [1, 5, 7],
+            [1, 7, 3],
+        ],
+        dtype=np.int64,
+    )
     return v, f
 
 
-def two_bone_ik(body: BodyModel, D: np.ndarray, heads: np.ndarray, side: str, target: np.ndarray,
-                pole: np.ndarray, translation: np.ndarray | None = None) -> np.ndarray:
+def two_bone_ik(
+    body: BodyModel,
+    D: np.ndarray,
+    heads: np.ndarray,
+    side: str,
+    target: np.ndarray,
+    pole: np.ndarray,
+    translation: np.ndarray | None = None,
+) -> np.ndarray:
     """Analytic two-bone IK of the arm ``side`` so the palm reaches ``target`` (body frame).
 
     Bends the elbow about its hinge until the shoulder-palm distance equals the shoulder-target distance
@@ -313,9 +344,18 @@ def _part_geometry(vertices, faces, parts: PartAnnotation, part: str, angle: flo
     return p, closed, opened
 
 
-def place_body(body: BodyModel, sample_fn, vertices: np.ndarray, faces: np.ndarray, parts: PartAnnotation,
-               part: str, angle: float, rng: np.random.Generator, collider: CarCollider | None = None,
-               config: PlacementConfig | None = None) -> Placement:
+def place_body(
+    body: BodyModel,
+    sample_fn,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    parts: PartAnnotation,
+    part: str,
+    angle: float,
+    rng: np.random.Generator,
+    collider: CarCollider | None = None,
+    config: PlacementConfig | None = None,
+) -> Placement:
     """Place a body interacting with ``part`` opened by ``angle`` radians (all in the car's model frame).
 
     Args:
@@ -337,8 +377,14 @@ def place_body(body: BodyModel, sample_fn, vertices: np.ndarray, faces: np.ndarr
     ground = float((vertices @ U).min())
     p, closed, opened = _part_geometry(vertices, faces, parts, part, angle)
     if collider is None:
-        collider = CarCollider(vertices, faces, p.faces, p.hinge.origin, p.hinge.direction,
-                               opening_depth=0.0 if part.startswith("door") else 0.35)
+        collider = CarCollider(
+            vertices,
+            faces,
+            p.faces,
+            p.hinge.origin,
+            p.hinge.direction,
+            opening_depth=0.0 if part.startswith("door") else 0.35,
+        )
     collider.set_angle(angle)
     proj_f, proj_l = vertices @ F, vertices @ L
     shoe_ids = body.region_vertices("shoes")
@@ -448,8 +494,12 @@ def place_body(body: BodyModel, sample_fn, vertices: np.ndarray, faces: np.ndarr
                 hang = body.palm(sec, heads, W0, p0) - np.array([0.0, size[1] / 2 + 0.04, 0.0])
                 case = (box_mesh(size)[0] + hang) @ R_bm.T + origin
                 h_case, l_case = case @ U - ground, case @ L
-                near = ((vertices @ U - ground > h_case.min() - 0.05) & (vertices @ U - ground < h_case.max() + 0.05)
-                        & (proj_l > l_case.min() - 0.05) & (proj_l < l_case.max() + 0.05))
+                near = (
+                    (vertices @ U - ground > h_case.min() - 0.05)
+                    & (vertices @ U - ground < h_case.max() + 0.05)
+                    & (proj_l > l_case.min() - 0.05)
+                    & (proj_l < l_case.max() + 0.05)
+                )
                 if near.any():
                     origin = origin - max(0.0, (case @ F).max() - (proj_f[near].min() - 0.03)) * F
             # The primary hand rests on the nearer of the lid edge and the boot lip.
@@ -509,11 +559,25 @@ def place_body(body: BodyModel, sample_fn, vertices: np.ndarray, faces: np.ndarr
             continue
         targets = {sd: R_bm @ tb + origin for sd, tb in targets_b.items()}
         palms = {sd: R_bm @ palms_b[sd] + origin for sd in targets_b}
-        return Placement(placed, targets, palms, s, attempt, (R_bm, origin),
-                         lug_v, lug_f, ground, extra={"rejected": dict(rejected)})
-    raise PlacementError(f"{parts.model}/{part}: no valid placement in {cfg.max_tries} tries "
-                         f"(rejected: {dict(rejected)}; last: {last_reason})")
+        return Placement(
+            placed, targets, palms, s, attempt, (R_bm, origin), lug_v, lug_f, ground, extra={"rejected": dict(rejected)}
+        )
+    raise PlacementError(
+        f"{parts.model}/{part}: no valid placement in {cfg.max_tries} tries "
+        f"(rejected: {dict(rejected)}; last: {last_reason})"
+    )
 
 
-__all__ = ["CarCollider", "CarSolid", "Placement", "PlacementConfig", "PlacementError", "place_body", "two_bone_ik",
-           "box_mesh", "sample_surface", "MOTIONS", "MOTION_PARTS"]
+__all__ = [
+    "CarCollider",
+    "CarSolid",
+    "Placement",
+    "PlacementConfig",
+    "PlacementError",
+    "place_body",
+    "two_bone_ik",
+    "box_mesh",
+    "sample_surface",
+    "MOTIONS",
+    "MOTION_PARTS",
+]

@@ -39,10 +39,10 @@ def default_env() -> EnvMap:
 class RenderOutput:
     """Full-image results (H, W) unless noted."""
 
-    image: np.ndarray          # (H, W, 3) uint8
-    depth: np.ndarray          # (H, W) float32 scene depth with the person and case drawn in
-    person_mask: np.ndarray    # bool, visible person pixels
-    object_mask: np.ndarray    # bool, visible luggage pixels
+    image: np.ndarray  # (H, W, 3) uint8
+    depth: np.ndarray  # (H, W) float32 scene depth with the person and case drawn in
+    person_mask: np.ndarray  # bool, visible person pixels
+    object_mask: np.ndarray  # bool, visible luggage pixels
     crop: tuple[int, int, int, int]  # x0, y0, x1, y1 (exclusive) of the rendered window
 
 
@@ -60,10 +60,22 @@ def _crop_box(points_cam: np.ndarray, K: np.ndarray, H: int, W: int, pad: int) -
     return x0, y0, x1, y1
 
 
-def render_human(image: np.ndarray, depth: np.ndarray, K: np.ndarray, verts_cam: np.ndarray, faces: np.ndarray,
-                 uv: np.ndarray, face_uv: np.ndarray, texture: np.ndarray, ground_cam: tuple[np.ndarray, float],
-                 env: EnvMap | None = None, luggage: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
-                 shadow_strength: float = 0.55, timings: dict | None = None, inplace: bool = False) -> RenderOutput:
+def render_human(
+    image: np.ndarray,
+    depth: np.ndarray,
+    K: np.ndarray,
+    verts_cam: np.ndarray,
+    faces: np.ndarray,
+    uv: np.ndarray,
+    face_uv: np.ndarray,
+    texture: np.ndarray,
+    ground_cam: tuple[np.ndarray, float],
+    env: EnvMap | None = None,
+    luggage: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    shadow_strength: float = 0.55,
+    timings: dict | None = None,
+    inplace: bool = False,
+) -> RenderOutput:
     """Draw the person into a copy of ``image`` (``inplace``: into ``image`` and ``depth`` themselves).
 
     Args:
@@ -144,8 +156,9 @@ def render_human(image: np.ndarray, depth: np.ndarray, K: np.ndarray, verts_cam:
     t2 = time.perf_counter()
 
     if shadow_strength > 0:
-        _contact_shadow(out_img, out_depth, person | obj, K, verts_cam, ground_cam, (sx0, sy0, sx1, sy1),
-                        shadow_strength)
+        _contact_shadow(
+            out_img, out_depth, person | obj, K, verts_cam, ground_cam, (sx0, sy0, sx1, sy1), shadow_strength
+        )
     t3 = time.perf_counter()
     if timings is not None:
         timings["raster"] = timings.get("raster", 0.0) + (t1 - t0) * 1e3
@@ -154,9 +167,18 @@ def render_human(image: np.ndarray, depth: np.ndarray, K: np.ndarray, verts_cam:
     return RenderOutput(out_img, out_depth, person, obj, box)
 
 
-def _contact_shadow(img: np.ndarray, depth: np.ndarray, drawn: np.ndarray, K: np.ndarray, verts_cam: np.ndarray,
-                    ground_cam: tuple[np.ndarray, float], box: tuple[int, int, int, int], strength: float,
-                    cell: float = 0.02, falloff: float = 0.15) -> None:
+def _contact_shadow(
+    img: np.ndarray,
+    depth: np.ndarray,
+    drawn: np.ndarray,
+    K: np.ndarray,
+    verts_cam: np.ndarray,
+    ground_cam: tuple[np.ndarray, float],
+    box: tuple[int, int, int, int],
+    strength: float,
+    cell: float = 0.02,
+    falloff: float = 0.15,
+) -> None:
     n, d = ground_cam
     n = np.asarray(n, dtype=np.float64)
     h = verts_cam[::4] @ n - d  # height above ground

@@ -43,23 +43,107 @@ from pathlib import Path
 
 import numpy as np
 
-from augment.human.asset import (ASSET_VERSION, BODY_ASSETS, REGIONS, UV_ATLAS_SIZE, _regions,
-                                 _uv_region_atlas, default_asset_path)
+from augment.human.asset import (
+    ASSET_VERSION,
+    BODY_ASSETS,
+    REGIONS,
+    UV_ATLAS_SIZE,
+    _regions,
+    _uv_region_atlas,
+    default_asset_path,
+)
 
 #: SMPL-X's 55 joints in the model's order (the ``smplx`` package's ``JOINT_NAMES[:55]``).
 SMPLX_JOINTS: tuple[str, ...] = (
-    "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2", "left_ankle",
-    "right_ankle", "spine3", "left_foot", "right_foot", "neck", "left_collar", "right_collar", "head",
-    "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist", "jaw",
-    "left_eye_smplhf", "right_eye_smplhf",
-    *(f"{s}_{f}{k}" for s in ("left", "right") for f in ("index", "middle", "pinky", "ring", "thumb")
-      for k in (1, 2, 3)),
+    "pelvis",
+    "left_hip",
+    "right_hip",
+    "spine1",
+    "left_knee",
+    "right_knee",
+    "spine2",
+    "left_ankle",
+    "right_ankle",
+    "spine3",
+    "left_foot",
+    "right_foot",
+    "neck",
+    "left_collar",
+    "right_collar",
+    "head",
+    "left_shoulder",
+    "right_shoulder",
+    "left_elbow",
+    "right_elbow",
+    "left_wrist",
+    "right_wrist",
+    "jaw",
+    "left_eye_smplhf",
+    "right_eye_smplhf",
+    *(
+        f"{s}_{f}{k}"
+        for s in ("left", "right")
+        for f in ("index", "middle", "pinky", "ring", "thumb")
+        for k in (1, 2, 3)
+    ),
 )
 #: SMPL-X's kinematic tree (parent of each joint; -1 for the pelvis), checked against the file's.
 SMPLX_PARENTS: tuple[int, ...] = (
-    -1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 15, 15, 15,
-    20, 25, 26, 20, 28, 29, 20, 31, 32, 20, 34, 35, 20, 37, 38,
-    21, 40, 41, 21, 43, 44, 21, 46, 47, 21, 49, 50, 21, 52, 53,
+    -1,
+    0,
+    0,
+    0,
+    1,
+    2,
+    3,
+    4,
+    5,
+    6,
+    7,
+    8,
+    9,
+    9,
+    9,
+    12,
+    13,
+    14,
+    16,
+    17,
+    18,
+    19,
+    15,
+    15,
+    15,
+    20,
+    25,
+    26,
+    20,
+    28,
+    29,
+    20,
+    31,
+    32,
+    20,
+    34,
+    35,
+    20,
+    37,
+    38,
+    21,
+    40,
+    41,
+    21,
+    43,
+    44,
+    21,
+    46,
+    47,
+    21,
+    49,
+    50,
+    21,
+    52,
+    53,
 )
 
 _FINGER = {"thumb": 1, "index": 2, "middle": 3, "ring": 4, "pinky": 5}  # MakeHuman's finger numbers
@@ -67,15 +151,29 @@ _FINGER = {"thumb": 1, "index": 2, "middle": 3, "ring": 4, "pinky": 5}  # MakeHu
 
 def _bone_name(joint: str) -> str:
     fixed = {
-        "pelvis": "root", "spine1": "spine04", "spine2": "spine03", "spine3": "spine01", "neck": "neck01",
-        "head": "head", "jaw": "jaw",
+        "pelvis": "root",
+        "spine1": "spine04",
+        "spine2": "spine03",
+        "spine3": "spine01",
+        "neck": "neck01",
+        "head": "head",
+        "jaw": "jaw",
     }
     if joint in fixed:
         return fixed[joint]
     side, rest = joint.split("_", 1)
     s = {"left": "L", "right": "R"}[side]
-    limb = {"hip": "upperleg01", "knee": "lowerleg01", "ankle": "foot", "foot": "toes", "collar": "clavicle",
-            "shoulder": "upperarm01", "elbow": "lowerarm01", "wrist": "wrist", "eye_smplhf": "eye"}
+    limb = {
+        "hip": "upperleg01",
+        "knee": "lowerleg01",
+        "ankle": "foot",
+        "foot": "toes",
+        "collar": "clavicle",
+        "shoulder": "upperarm01",
+        "elbow": "lowerarm01",
+        "wrist": "wrist",
+        "eye_smplhf": "eye",
+    }
     if rest in limb:
         return f"{limb[rest]}.{s}"
     return f"finger{_FINGER[rest[:-1]]}-{rest[-1]}.{s}"
@@ -85,18 +183,42 @@ def _bone_name(joint: str) -> str:
 SMPLX_TO_BONE: dict[str, str] = {j: _bone_name(j) for j in SMPLX_JOINTS}
 #: Bones of the anny asset that SMPL-X lacks (see the module docstring for how each is handled).
 BONES_NOT_IN_SMPLX: tuple[str, ...] = (
-    "pelvis.L", "pelvis.R", "upperleg02.*", "lowerleg02.*", "toe*-*.*", "spine05", "spine02", "shoulder01.*",
-    "upperarm02.*", "lowerarm02.*", "metacarpal1-4.*", "neck02", "neck03",
+    "pelvis.L",
+    "pelvis.R",
+    "upperleg02.*",
+    "lowerleg02.*",
+    "toe*-*.*",
+    "spine05",
+    "spine02",
+    "shoulder01.*",
+    "upperarm02.*",
+    "lowerarm02.*",
+    "metacarpal1-4.*",
+    "neck02",
+    "neck03",
 )
 #: Standard SMPL-X vertex ids of the COCO face keypoints (the ``smplx`` package's ``vertex_ids["smplx"]``).
-SMPLX_FACE_VERTICES: dict[str, int] = {"nose": 9120, "left_eye": 9448, "right_eye": 9929, "left_ear": 6,
-                                       "right_ear": 616}
+SMPLX_FACE_VERTICES: dict[str, int] = {
+    "nose": 9120,
+    "left_eye": 9448,
+    "right_eye": 9929,
+    "left_ear": 6,
+    "right_ear": 616,
+}
 #: COCO-17 keypoints given by SMPL-X joints (J_regressor rows).
 COCO_FROM_JOINTS: dict[str, str] = {
-    "left_shoulder": "left_shoulder", "right_shoulder": "right_shoulder", "left_elbow": "left_elbow",
-    "right_elbow": "right_elbow", "left_wrist": "left_wrist", "right_wrist": "right_wrist",
-    "left_hip": "left_hip", "right_hip": "right_hip", "left_knee": "left_knee", "right_knee": "right_knee",
-    "left_ankle": "left_ankle", "right_ankle": "right_ankle",
+    "left_shoulder": "left_shoulder",
+    "right_shoulder": "right_shoulder",
+    "left_elbow": "left_elbow",
+    "right_elbow": "right_elbow",
+    "left_wrist": "left_wrist",
+    "right_wrist": "right_wrist",
+    "left_hip": "left_hip",
+    "right_hip": "right_hip",
+    "left_knee": "left_knee",
+    "right_knee": "right_knee",
+    "left_ankle": "left_ankle",
+    "right_ankle": "right_ankle",
 }
 SMPLX_ASSET_NAME = BODY_ASSETS["smplx"]
 _REQUIRED = ("v_template", "f", "shapedirs", "J_regressor", "kintree_table", "weights")
@@ -109,12 +231,15 @@ class SMPLXModelError(ValueError):
 # ------------------------------------------------------------------------------------------ reading
 def _read_pkl(path: Path) -> dict:
     from augment.safe_pickle import NumpyOnlyUnpickler
+
     try:
         with open(path, "rb") as f:
             data = NumpyOnlyUnpickler(f, encoding="latin1").load()
     except pickle.UnpicklingError as e:
-        raise SMPLXModelError(f"{path}: refused to unpickle ({e}); convert the model to .npz with numpy "
-                              "arrays (the SMPL-X site ships SMPLX_*.npz)") from None
+        raise SMPLXModelError(
+            f"{path}: refused to unpickle ({e}); convert the model to .npz with numpy "
+            "arrays (the SMPL-X site ships SMPLX_*.npz)"
+        ) from None
     except (EOFError, ValueError, TypeError, AttributeError, ImportError) as e:
         raise SMPLXModelError(f"{path}: not a readable SMPL-X pickle: {type(e).__name__}: {e}") from None
     if not isinstance(data, dict):
@@ -154,15 +279,18 @@ def load_smplx_arrays(path: str | Path) -> dict[str, np.ndarray]:
         raise SMPLXModelError(f"{path}: expected an SMPL-X .npz or .pkl model file")
     missing = [k for k in _REQUIRED if k not in d]
     if missing:
-        raise SMPLXModelError(f"{path}: SMPL-X model lacks key {missing[0]!r} (needs {', '.join(_REQUIRED)}; "
-                              f"missing: {missing})")
+        raise SMPLXModelError(
+            f"{path}: SMPL-X model lacks key {missing[0]!r} (needs {', '.join(_REQUIRED)}; " f"missing: {missing})"
+        )
     V = len(d["v_template"])
     J = len(SMPLX_JOINTS)
     expect = {"v_template": (V, 3), "J_regressor": (J, V), "weights": (V, J), "kintree_table": (2, J)}
     for k, shape in expect.items():
         if d[k].shape != shape:
-            raise SMPLXModelError(f"{path}: key {k!r} has shape {d[k].shape}, expected {shape} (SMPL-X has "
-                                  f"{J} joints; SMPL / SMPL-H files are not SMPL-X)")
+            raise SMPLXModelError(
+                f"{path}: key {k!r} has shape {d[k].shape}, expected {shape} (SMPL-X has "
+                f"{J} joints; SMPL / SMPL-H files are not SMPL-X)"
+            )
     f = d["f"]
     if f.ndim != 2 or f.shape[1] != 3 or f.min() < 0 or f.max() >= V:
         raise SMPLXModelError(f"{path}: key 'f' must be (F, 3) vertex indices in [0, {V}), got shape {f.shape}")
@@ -174,8 +302,9 @@ def load_smplx_arrays(path: str | Path) -> dict[str, np.ndarray]:
     if "vt" in d:
         vt, ft = d["vt"], d["ft"]
         if vt.ndim != 2 or vt.shape[1] != 2 or ft.shape != f.shape or ft.min() < 0 or ft.max() >= len(vt):
-            raise SMPLXModelError(f"{path}: 'vt' {vt.shape} / 'ft' {ft.shape} do not form per-corner UVs of "
-                                  f"'f' {f.shape}")
+            raise SMPLXModelError(
+                f"{path}: 'vt' {vt.shape} / 'ft' {ft.shape} do not form per-corner UVs of " f"'f' {f.shape}"
+            )
     return d
 
 
@@ -193,8 +322,9 @@ def smplx_parents(path: Path, kintree: np.ndarray) -> np.ndarray:
 
 
 # -------------------------------------------------------------------------------------------- UVs
-def region_cylinder_uv(vertices: np.ndarray, faces: np.ndarray, face_region: np.ndarray,
-                       size: int = UV_ATLAS_SIZE, margin_texels: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def region_cylinder_uv(
+    vertices: np.ndarray, faces: np.ndarray, face_region: np.ndarray, size: int = UV_ATLAS_SIZE, margin_texels: int = 4
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Fallback UVs: one horizontal atlas band per body region, a cylindrical map about y within each band.
 
     Within a region's band, ``u`` is the angle about the vertical line through the region's centroid and
@@ -224,7 +354,7 @@ def region_cylinder_uv(vertices: np.ndarray, faces: np.ndarray, face_region: np.
         v_top, v_bot = 1.0 - rows[b] / size - m, 1.0 - rows[b + 1] / size + m
         uv[sel, :, 0] = m + u * (1.0 - 2 * m)
         uv[sel, :, 1] = v_bot + h * (v_top - v_bot)
-        atlas[rows[b]:rows[b + 1]] = r
+        atlas[rows[b] : rows[b + 1]] = r
     face_uv = np.arange(3 * F, dtype=np.int32).reshape(F, 3)
     return uv.reshape(-1, 2).astype(np.float32), face_uv, atlas
 
@@ -266,9 +396,14 @@ def _sparse_rows(dense: np.ndarray, path: Path, names: list[str]) -> tuple[np.nd
     return ptr, index, weight
 
 
-def build_smplx_asset(model_path: str | Path, out: str | Path | None = None, components: int = 10,
-                      top_k: int = 4, face_vertices: dict[str, int] | None = None,
-                      verbose: bool = True) -> Path:
+def build_smplx_asset(
+    model_path: str | Path,
+    out: str | Path | None = None,
+    components: int = 10,
+    top_k: int = 4,
+    face_vertices: dict[str, int] | None = None,
+    verbose: bool = True,
+) -> Path:
     """Convert an SMPL-X model file to a body asset at ``out`` (default ``<outputs>/cache/human/smplx_body.npz``).
 
     Args:
@@ -291,8 +426,10 @@ def build_smplx_asset(model_path: str | Path, out: str | Path | None = None, com
     heads = J_reg @ v
     idx = {n: i for i, n in enumerate(SMPLX_JOINTS)}
     if not (heads[idx["left_hip"], 0] > heads[idx["right_hip"], 0] and heads[idx["head"], 1] > heads[0, 1]):
-        raise SMPLXModelError(f"{model_path}: 'v_template' / 'J_regressor' joints are not in SMPL-X's axes "
-                              "(x = the body's left, y = up)")
+        raise SMPLXModelError(
+            f"{model_path}: 'v_template' / 'J_regressor' joints are not in SMPL-X's axes "
+            "(x = the body's left, y = up)"
+        )
 
     # Shape: SMPL-X's first shape directions (the expression directions follow them in 'shapedirs').
     sd = d["shapedirs"].astype(np.float64)
@@ -310,12 +447,14 @@ def build_smplx_asset(model_path: str | Path, out: str | Path | None = None, com
     skin_w = np.take_along_axis(w_all, order, axis=1)
     kept = skin_w.sum(1)
     if np.any(kept <= 1e-8):
-        raise SMPLXModelError(f"{model_path}: 'weights' has vertices without skinning weight "
-                              f"(first: {int(np.argmax(kept <= 1e-8))})")
+        raise SMPLXModelError(
+            f"{model_path}: 'weights' has vertices without skinning weight " f"(first: {int(np.argmax(kept <= 1e-8))})"
+        )
     skin_w /= kept[:, None]
 
     # COCO-17 regressor: face keypoints on vertices, body keypoints from the joint regressor.
     from augment.human.body import COCO_KEYPOINTS
+
     fv = dict(SMPLX_FACE_VERTICES if face_vertices is None else face_vertices)
     dense = np.zeros((17, V))
     for kk, name in enumerate(COCO_KEYPOINTS):
@@ -326,16 +465,19 @@ def build_smplx_asset(model_path: str | Path, out: str | Path | None = None, com
                 raise SMPLXModelError(f"face_vertices lacks keypoint {name!r}")
             vid = int(fv[name])
             if not 0 <= vid < V:
-                raise SMPLXModelError(f"{model_path}: keypoint {name!r} is vertex {vid} but 'v_template' has "
-                                      f"{V} vertices (SMPL-X has 10475; give face_vertices for another mesh)")
+                raise SMPLXModelError(
+                    f"{model_path}: keypoint {name!r} is vertex {vid} but 'v_template' has "
+                    f"{V} vertices (SMPL-X has 10475; give face_vertices for another mesh)"
+                )
             dense[kk, vid] = 1.0
     kp_ptr, kp_index, kp_weight = _sparse_rows(dense, model_path, list(COCO_KEYPOINTS))
 
     labels = [SMPLX_TO_BONE[j] for j in SMPLX_JOINTS]
     faces = d["f"].astype(np.int32)
     vertex_region = _regions(v, labels, order, skin_w, heads)
-    face_region = np.array([np.bincount(vertex_region[f], minlength=len(REGIONS)).argmax() for f in faces],
-                           dtype=np.uint8)
+    face_region = np.array(
+        [np.bincount(vertex_region[f], minlength=len(REGIONS)).argmax() for f in faces], dtype=np.uint8
+    )
     if "vt" in d:
         uv = d["vt"].astype(np.float32)
         face_uv = d["ft"].astype(np.int32)
@@ -349,22 +491,37 @@ def build_smplx_asset(model_path: str | Path, out: str | Path | None = None, com
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp.npz")
     np.savez_compressed(
-        tmp, version=np.int32(ASSET_VERSION), source=np.str_(f"smplx {model_path.name} sha1={sha}"),
-        rest_vertices=v.astype(np.float32), bone_heads=heads.astype(np.float32),
-        shape_basis=basis.astype(np.float32), shape_std=np.ones(S, dtype=np.float32),
-        bone_parents=parents.astype(np.int16), bone_labels=np.array(labels),
-        source_joint_names=np.array(SMPLX_JOINTS), faces=faces, uv=uv, face_uv=face_uv,
-        skin_indices=order.astype(np.int16), skin_weights=skin_w.astype(np.float32),
-        keypoint_ptr=kp_ptr, keypoint_index=kp_index, keypoint_weight=kp_weight,
-        keypoint_labels=np.array(COCO_KEYPOINTS), vertex_region=vertex_region, uv_region=uv_region,
+        tmp,
+        version=np.int32(ASSET_VERSION),
+        source=np.str_(f"smplx {model_path.name} sha1={sha}"),
+        rest_vertices=v.astype(np.float32),
+        bone_heads=heads.astype(np.float32),
+        shape_basis=basis.astype(np.float32),
+        shape_std=np.ones(S, dtype=np.float32),
+        bone_parents=parents.astype(np.int16),
+        bone_labels=np.array(labels),
+        source_joint_names=np.array(SMPLX_JOINTS),
+        faces=faces,
+        uv=uv,
+        face_uv=face_uv,
+        skin_indices=order.astype(np.int16),
+        skin_weights=skin_w.astype(np.float32),
+        keypoint_ptr=kp_ptr,
+        keypoint_index=kp_index,
+        keypoint_weight=kp_weight,
+        keypoint_labels=np.array(COCO_KEYPOINTS),
+        vertex_region=vertex_region,
+        uv_region=uv_region,
         build_key=np.str_(_build_key(sha, int(components), int(top_k))),
     )
     os.replace(tmp, out)
     if verbose:
         stature = np.ptp(v[:, 1])
-        print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB) from {model_path} in "
-              f"{time.perf_counter() - t0:.1f} s: V={V} F={len(faces)} J={J}, {S} shape components, "
-              f"top-{k} skinning keeps >= {kept.min():.3f} of the weight, UVs: {uv_kind}; stature {stature:.2f} m")
+        print(
+            f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB) from {model_path} in "
+            f"{time.perf_counter() - t0:.1f} s: V={V} F={len(faces)} J={J}, {S} shape components, "
+            f"top-{k} skinning keeps >= {kept.min():.3f} of the weight, UVs: {uv_kind}; stature {stature:.2f} m"
+        )
     return out
 
 
@@ -389,6 +546,17 @@ def build_from_options(opts: dict[str, str]) -> Path | None:
         raise SystemExit(str(e)) from None
 
 
-__all__ = ["SMPLX_JOINTS", "SMPLX_PARENTS", "SMPLX_TO_BONE", "BONES_NOT_IN_SMPLX", "SMPLX_FACE_VERTICES",
-           "SMPLX_ASSET_NAME", "SMPLXModelError", "load_smplx_arrays", "build_smplx_asset",
-           "smplx_asset_is_current", "region_cylinder_uv", "build_from_options"]
+__all__ = [
+    "SMPLX_JOINTS",
+    "SMPLX_PARENTS",
+    "SMPLX_TO_BONE",
+    "BONES_NOT_IN_SMPLX",
+    "SMPLX_FACE_VERTICES",
+    "SMPLX_ASSET_NAME",
+    "SMPLXModelError",
+    "load_smplx_arrays",
+    "build_smplx_asset",
+    "smplx_asset_is_current",
+    "region_cylinder_uv",
+    "build_from_options",
+]

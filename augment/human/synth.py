@@ -119,10 +119,18 @@ def car_solid(car: VehicleInScene, max_cached: int = 96) -> CarSolid:
 def car_collider(car: VehicleInScene, part: str, max_cached: int = 32) -> CarCollider:
     """The collider of ``car`` with ``part`` movable, cached per (model, part); a miss builds only the
     part's samples and free space on the model's cached :func:`car_solid`."""
+
     def build():
         p = car.parts.parts[part]
-        return CarCollider(car.vertices, car.faces, p.faces, p.hinge.origin, p.hinge.direction,
-                           opening_depth=0.0 if part.startswith("door") else 0.35, solid=car_solid(car))
+        return CarCollider(
+            car.vertices,
+            car.faces,
+            p.faces,
+            p.hinge.origin,
+            p.hinge.direction,
+            opening_depth=0.0 if part.startswith("door") else 0.35,
+            solid=car_solid(car),
+        )
 
     return _cached(_COLLIDERS, _model_key(car) + (part,), build, max_cached)
 
@@ -132,10 +140,21 @@ def motions_for(part: str) -> list[str]:
     return [m for m, parts in MOTION_PARTS.items() if part in parts]
 
 
-def add_human(image: np.ndarray, depth: np.ndarray, K: np.ndarray, car: VehicleInScene, part: str, angle: float,
-              env: EnvMap | None, rng: np.random.Generator, config: HumanConfig | None = None,
-              motion: str | None = None, car_mask: np.ndarray | None = None,
-              body: BodyModel | None = None, inplace: bool = False) -> HumanResult:
+def add_human(
+    image: np.ndarray,
+    depth: np.ndarray,
+    K: np.ndarray,
+    car: VehicleInScene,
+    part: str,
+    angle: float,
+    env: EnvMap | None,
+    rng: np.random.Generator,
+    config: HumanConfig | None = None,
+    motion: str | None = None,
+    car_mask: np.ndarray | None = None,
+    body: BodyModel | None = None,
+    inplace: bool = False,
+) -> HumanResult:
     """Add a person interacting with ``car``'s opened ``part`` (opened by ``angle`` radians).
 
     Args:
@@ -166,8 +185,18 @@ def add_human(image: np.ndarray, depth: np.ndarray, K: np.ndarray, car: VehicleI
 
     t0 = time.perf_counter()
     collider = car_collider(car, part)
-    placement = place_body(body, lambda r: sample_motion(motion, r, body.num_shape), car.vertices, car.faces,
-                           car.parts, part, angle, rng, collider, cfg.placement)
+    placement = place_body(
+        body,
+        lambda r: sample_motion(motion, r, body.num_shape),
+        car.vertices,
+        car.faces,
+        car.parts,
+        part,
+        angle,
+        rng,
+        collider,
+        cfg.placement,
+    )
     t1 = time.perf_counter()
     texture, _ = sample_texture(body, rng, cfg.texture_size)
     lug_alb = np.asarray(cfg.luggage_colours[int(rng.integers(len(cfg.luggage_colours)))], dtype=np.float64)
@@ -187,25 +216,48 @@ def add_human(image: np.ndarray, depth: np.ndarray, K: np.ndarray, car: VehicleI
     tk = time.perf_counter()
     kp = keypoint_labels(placement.body.keypoints @ R.T + t, K, depth)  # against the scene without the person
     tk = time.perf_counter() - tk
-    rendered = render_human(image, depth, K, verts_cam, body.faces, body.uv, body.face_uv, texture, ground_cam,
-                            env, luggage, cfg.shadow_strength, timings, inplace=inplace)
+    rendered = render_human(
+        image,
+        depth,
+        K,
+        verts_cam,
+        body.faces,
+        body.uv,
+        body.face_uv,
+        texture,
+        ground_cam,
+        env,
+        luggage,
+        cfg.shadow_strength,
+        timings,
+        inplace=inplace,
+    )
 
     t3 = time.perf_counter()
     new_car_mask = None
     if car_mask is not None:
         new_car_mask = car_mask & ~(rendered.person_mask | rendered.object_mask)
     result = HumanResult(
-        image=rendered.image, depth=rendered.depth, person_mask=rendered.person_mask,
-        object_mask=rendered.object_mask, bbox=mask_bbox(rendered.person_mask), keypoints=kp,
-        interaction={"vehicle": car.annotation_id, "part": part, "label": motion}, car_mask=new_car_mask,
-        placement=placement, vertices_cam=verts_cam, timings=timings)
+        image=rendered.image,
+        depth=rendered.depth,
+        person_mask=rendered.person_mask,
+        object_mask=rendered.object_mask,
+        bbox=mask_bbox(rendered.person_mask),
+        keypoints=kp,
+        interaction={"vehicle": car.annotation_id, "part": part, "label": motion},
+        car_mask=new_car_mask,
+        placement=placement,
+        vertices_cam=verts_cam,
+        timings=timings,
+    )
     timings["labels"] = (time.perf_counter() - t3 + tk) * 1e3
     timings["total"] = (time.perf_counter() - t0) * 1e3
     return result
 
 
-def opened_car_mesh(vertices: np.ndarray, faces: np.ndarray, parts: PartAnnotation, part: str,
-                    angle: float) -> tuple[np.ndarray, np.ndarray]:
+def opened_car_mesh(
+    vertices: np.ndarray, faces: np.ndarray, parts: PartAnnotation, part: str, angle: float
+) -> tuple[np.ndarray, np.ndarray]:
     """The car with ``part`` turned open by ``angle`` radians about its hinge (model frame).
 
     The part's faces get their own copies of their vertices (so the body's faces sharing those vertices
@@ -245,9 +297,19 @@ class PersonLabel:
     area: int
 
 
-def add_people(image: np.ndarray, state, K: np.ndarray, cars: list, candidates: list[tuple[int, str, float]],
-               p_human: float, rng: np.random.Generator, env: EnvMap | None, max_people: int = 2,
-               stats=None, config: HumanConfig | None = None) -> list[PersonLabel]:
+def add_people(
+    image: np.ndarray,
+    state,
+    K: np.ndarray,
+    cars: list,
+    candidates: list[tuple[int, str, float]],
+    p_human: float,
+    rng: np.random.Generator,
+    env: EnvMap | None,
+    max_people: int = 2,
+    stats=None,
+    config: HumanConfig | None = None,
+) -> list[PersonLabel]:
     """Add people interacting with opened parts of an edited scene (the VUS edit's ``p_human`` step).
 
     Args:
@@ -282,24 +344,41 @@ def add_people(image: np.ndarray, state, K: np.ndarray, cars: list, candidates: 
         car = cars[i]
         part, angle = by_car[i][int(rng.integers(len(by_car[i])))]
         R, t = pose_to_rt(car.pose)
-        vehicle = VehicleInScene(car.model or f"car{i}", np.asarray(car.vertices, dtype=np.float64),
-                                 np.asarray(car.faces, dtype=np.int64), R, t, car.parts, annotation_id=i)
+        vehicle = VehicleInScene(
+            car.model or f"car{i}",
+            np.asarray(car.vertices, dtype=np.float64),
+            np.asarray(car.faces, dtype=np.int64),
+            R,
+            t,
+            car.parts,
+            annotation_id=i,
+        )
         try:
-            res = add_human(image, state.depth, K, vehicle, part, angle, env, rng, cfg, body=body,
-                            inplace=True)  # the person, the case and the contact shadow; their depth
+            res = add_human(
+                image, state.depth, K, vehicle, part, angle, env, rng, cfg, body=body, inplace=True
+            )  # the person, the case and the contact shadow; their depth
         except PlacementError:
             if stats is not None:
                 stats["people_failed"] += 1
             continue
         state.mesh_id[res.person_mask | res.object_mask] = -1
-        people.append(PersonLabel(car_index=i, part=part, label=res.interaction["label"], mask=res.person_mask,
-                                  object_mask=res.object_mask, bbox=res.bbox,
-                                  keypoints=res.keypoints.astype(np.float32), area=int(res.person_mask.sum())))
+        people.append(
+            PersonLabel(
+                car_index=i,
+                part=part,
+                label=res.interaction["label"],
+                mask=res.person_mask,
+                object_mask=res.object_mask,
+                bbox=res.bbox,
+                keypoints=res.keypoints.astype(np.float32),
+                area=int(res.person_mask.sum()),
+            )
+        )
         if stats is not None:
             stats["people"] += 1
     # A later person may hide an earlier one: keep each mask to the pixels it still owns.
     for k, p in enumerate(people):
-        for q in people[k + 1:]:
+        for q in people[k + 1 :]:
             p.mask &= ~(q.mask | q.object_mask)
         p.area = int(p.mask.sum())
         p.bbox = mask_bbox(p.mask)

@@ -19,13 +19,42 @@ from augment.shading import srgb_to_linear
 PATTERNS: tuple[str, ...] = ("solid", "stripes", "checks", "noise")
 
 # Palettes as sRGB values in [0, 1], converted to linear albedo with the sRGB curve (augment.shading).
-_SKIN_SRGB = np.array([[0.96, 0.80, 0.69], [0.90, 0.72, 0.58], [0.80, 0.60, 0.46], [0.66, 0.47, 0.34],
-                       [0.50, 0.34, 0.24], [0.36, 0.24, 0.17]])
-_HAIR_SRGB = np.array([[0.08, 0.06, 0.05], [0.20, 0.13, 0.08], [0.38, 0.25, 0.14], [0.70, 0.56, 0.34],
-                       [0.55, 0.53, 0.50], [0.45, 0.20, 0.10]])
-_CLOTH_SRGB = np.array([[0.10, 0.12, 0.20], [0.85, 0.85, 0.82], [0.15, 0.15, 0.15], [0.60, 0.10, 0.10],
-                        [0.20, 0.35, 0.60], [0.30, 0.45, 0.25], [0.75, 0.65, 0.45], [0.45, 0.45, 0.48],
-                        [0.90, 0.75, 0.20], [0.55, 0.30, 0.50], [0.25, 0.30, 0.40], [0.95, 0.55, 0.45]])
+_SKIN_SRGB = np.array(
+    [
+        [0.96, 0.80, 0.69],
+        [0.90, 0.72, 0.58],
+        [0.80, 0.60, 0.46],
+        [0.66, 0.47, 0.34],
+        [0.50, 0.34, 0.24],
+        [0.36, 0.24, 0.17],
+    ]
+)
+_HAIR_SRGB = np.array(
+    [
+        [0.08, 0.06, 0.05],
+        [0.20, 0.13, 0.08],
+        [0.38, 0.25, 0.14],
+        [0.70, 0.56, 0.34],
+        [0.55, 0.53, 0.50],
+        [0.45, 0.20, 0.10],
+    ]
+)
+_CLOTH_SRGB = np.array(
+    [
+        [0.10, 0.12, 0.20],
+        [0.85, 0.85, 0.82],
+        [0.15, 0.15, 0.15],
+        [0.60, 0.10, 0.10],
+        [0.20, 0.35, 0.60],
+        [0.30, 0.45, 0.25],
+        [0.75, 0.65, 0.45],
+        [0.45, 0.45, 0.48],
+        [0.90, 0.75, 0.20],
+        [0.55, 0.30, 0.50],
+        [0.25, 0.30, 0.40],
+        [0.95, 0.55, 0.45],
+    ]
+)
 _SHOE_SRGB = np.array([[0.08, 0.08, 0.08], [0.30, 0.20, 0.12], [0.85, 0.85, 0.85], [0.20, 0.22, 0.30]])
 
 
@@ -65,7 +94,11 @@ def sample_texture(body: BodyModel, rng: np.random.Generator, size: int = 256) -
     """
     atlas = body.uv_region
     step = max(1, atlas.shape[0] // size)
-    region = cv2.resize(atlas, (size, size), interpolation=cv2.INTER_NEAREST) if step > 1 or atlas.shape[0] != size else atlas
+    region = (
+        cv2.resize(atlas, (size, size), interpolation=cv2.INTER_NEAREST)
+        if step > 1 or atlas.shape[0] != size
+        else atlas
+    )
     skin = _lin(_SKIN_SRGB[rng.integers(len(_SKIN_SRGB))] * rng.uniform(0.92, 1.05))
     hair = _lin(_HAIR_SRGB[rng.integers(len(_HAIR_SRGB))] * rng.uniform(0.9, 1.1))
     tex = np.empty((size, size, 3), np.float32)

@@ -42,7 +42,6 @@ Image ``i`` of a split is drawn from ``np.random.default_rng(SeedSequence([seed,
 byte-identical for the same settings whatever the number of worker processes.
 """
 
-from datamodules.synthetic.world import (PairedSample, WorldSettings, build_world, ensure_world, load_pair,
-                                         load_pairs)
+from datamodules.synthetic.world import PairedSample, WorldSettings, build_world, ensure_world, load_pair, load_pairs
 
 __all__ = ["PairedSample", "WorldSettings", "build_world", "ensure_world", "load_pair", "load_pairs"]

@@ -29,8 +29,7 @@ MATERIALS: tuple[str, ...] = ("paint", "glass", "tyre", "rim", "headlight", "tai
 MAT = {name: i for i, name in enumerate(MATERIALS)}
 
 #: Car's own frame in the ApolloCar3D model frame (the ``frame`` of ``vusnet-parts/1`` files).
-MODEL_FRAME = {"front": np.array([0.0, 0.0, 1.0]), "left": np.array([-1.0, 0.0, 0.0]),
-               "up": np.array([0.0, -1.0, 0.0])}
+MODEL_FRAME = {"front": np.array([0.0, 0.0, 1.0]), "left": np.array([-1.0, 0.0, 0.0]), "up": np.array([0.0, -1.0, 0.0])}
 
 #: Width of a cut line (door gap), metres.
 GAP = 0.012
@@ -41,15 +40,43 @@ CAR_TYPE = {"sedan": "3x", "hatchback": "2x", "suv": "SUV"}
 # Side profile h_top(s), s = 0 rear .. 1 front, h in units of the roof height; the landmarks name where the
 # windshield base (ws), roof front/back (rf, rb) and rear window base (rw) are.
 _PROFILES = {
-    "sedan": dict(top=[(0.0, 0.68), (0.04, 0.70), (0.22, 0.72), (0.30, 0.97), (0.40, 1.0), (0.60, 1.0),
-                       (0.74, 0.70), (0.96, 0.60), (1.0, 0.56)],
-                  rw=0.22, rb=0.40, rf=0.60, ws=0.74, length=(4.4, 5.0), height=(1.40, 1.50)),
-    "hatchback": dict(top=[(0.0, 0.66), (0.03, 0.80), (0.16, 1.0), (0.55, 1.0), (0.70, 0.66), (0.96, 0.58),
-                           (1.0, 0.54)],
-                      rw=0.0, rb=0.16, rf=0.55, ws=0.70, length=(3.8, 4.4), height=(1.40, 1.50)),
-    "suv": dict(top=[(0.0, 0.80), (0.03, 0.93), (0.10, 1.0), (0.60, 1.0), (0.75, 0.66), (0.96, 0.60),
-                     (1.0, 0.58)],
-                rw=0.0, rb=0.08, rf=0.62, ws=0.75, length=(4.4, 4.95), height=(1.62, 1.78)),
+    "sedan": dict(
+        top=[
+            (0.0, 0.68),
+            (0.04, 0.70),
+            (0.22, 0.72),
+            (0.30, 0.97),
+            (0.40, 1.0),
+            (0.60, 1.0),
+            (0.74, 0.70),
+            (0.96, 0.60),
+            (1.0, 0.56),
+        ],
+        rw=0.22,
+        rb=0.40,
+        rf=0.60,
+        ws=0.74,
+        length=(4.4, 5.0),
+        height=(1.40, 1.50),
+    ),
+    "hatchback": dict(
+        top=[(0.0, 0.66), (0.03, 0.80), (0.16, 1.0), (0.55, 1.0), (0.70, 0.66), (0.96, 0.58), (1.0, 0.54)],
+        rw=0.0,
+        rb=0.16,
+        rf=0.55,
+        ws=0.70,
+        length=(3.8, 4.4),
+        height=(1.40, 1.50),
+    ),
+    "suv": dict(
+        top=[(0.0, 0.80), (0.03, 0.93), (0.10, 1.0), (0.60, 1.0), (0.75, 0.66), (0.96, 0.60), (1.0, 0.58)],
+        rw=0.0,
+        rb=0.08,
+        rf=0.62,
+        ws=0.75,
+        length=(4.4, 4.95),
+        height=(1.62, 1.78),
+    ),
 }
 
 # Ring segment ids (per side), and the number of loop intervals in each.
@@ -102,9 +129,19 @@ def _sample_dims(kind: str, rng: np.random.Generator) -> _Dims:
     rear_overhang = rng.uniform(0.19, 0.24) * L if kind == "sedan" else rng.uniform(0.14, 0.18) * L
     zf = L / 2 - front_overhang
     zr = -L / 2 + rear_overhang
-    return _Dims(kind=kind, length=L, width=W, height=H, clearance=0.16 if kind != "suv" else 0.22,
-                 wheel_r=r, wheelbase=zf - zr, wheel_z=(zr, zf), belt=rng.uniform(0.58, 0.63) * H + (0.04 if kind == "suv" else 0),
-                 sill=r + 0.05, tumble=rng.uniform(0.16, 0.24))
+    return _Dims(
+        kind=kind,
+        length=L,
+        width=W,
+        height=H,
+        clearance=0.16 if kind != "suv" else 0.22,
+        wheel_r=r,
+        wheelbase=zf - zr,
+        wheel_z=(zr, zf),
+        belt=rng.uniform(0.58, 0.63) * H + (0.04 if kind == "suv" else 0),
+        sill=r + 0.05,
+        tumble=rng.uniform(0.16, 0.24),
+    )
 
 
 def _ring_z(d: _Dims, cuts: list[float], n: int, end_front: float, end_rear: float) -> np.ndarray:
@@ -131,25 +168,30 @@ def _section(d: _Dims, z: float, s: float, h_top: float, h_bot: float, half_w: f
     # floor
     wb = w - 0.10
     for t in np.linspace(0, 1, _SEG_COUNTS[0], endpoint=False):
-        pts.append((wb * t, h_bot)); segs.append(_SEG_FLOOR)
+        pts.append((wb * t, h_bot))
+        segs.append(_SEG_FLOOR)
     # rocker: quarter ellipse from (wb, h_bot) to (w, sill)
     for t in np.linspace(0, 1, _SEG_COUNTS[1], endpoint=False):
         a = t * np.pi / 2
-        pts.append((wb + (w - wb) * np.sin(a), h_bot + (sill - h_bot) * (1 - np.cos(a)))); segs.append(_SEG_ROCKER)
+        pts.append((wb + (w - wb) * np.sin(a), h_bot + (sill - h_bot) * (1 - np.cos(a))))
+        segs.append(_SEG_ROCKER)
     # lower side with a slight shoulder bulge
     for t in np.linspace(0, 1, _SEG_COUNTS[2], endpoint=False):
         x = w + (w_belt - w) * t + 0.025 * np.sin(np.pi * t)
-        pts.append((x, sill + (belt - sill) * t)); segs.append(_SEG_LOWER)
+        pts.append((x, sill + (belt - sill) * t))
+        segs.append(_SEG_LOWER)
     # greenhouse
     for t in np.linspace(0, 1, _SEG_COUNTS[3], endpoint=False):
-        pts.append((w_belt + (w_rail - w_belt) * t, belt + (h_top - rr - belt) * t)); segs.append(_SEG_GREEN)
+        pts.append((w_belt + (w_rail - w_belt) * t, belt + (h_top - rr - belt) * t))
+        segs.append(_SEG_GREEN)
     # roof: quarter superellipse from (w_rail, h_top - rr) to (0, h_top)
     for t in np.linspace(0, 1, _SEG_COUNTS[4], endpoint=False):
         a = t * np.pi / 2
         c, sn = np.cos(a), np.sin(a)
         x = w_rail * np.sign(c) * abs(c) ** 0.35
         h = h_top - rr + rr * np.sign(sn) * abs(sn) ** 0.5 if t > 0 else h_top - rr
-        pts.append((x, h)); segs.append(_SEG_ROOF)
+        pts.append((x, h))
+        segs.append(_SEG_ROOF)
     pts.append((0.0, h_top))
     return np.array(pts), np.array(segs)
 
@@ -158,7 +200,7 @@ def _full_ring(half: np.ndarray, segs: np.ndarray, z: float) -> tuple[np.ndarray
     """Closed loop (2m, 3) in (x, h, z) from a half section: right side up, then left side down.
     Returns points, the segment id of the interval starting at each point, and its side (+1 right, -1 left)."""
     m = len(half) - 1
-    right = half[:m + 1]
+    right = half[: m + 1]
     left = half[1:m][::-1] * np.array([-1.0, 1.0])
     xy = np.concatenate([right, left], axis=0)
     # the left half runs roof -> floor: left interval j mirrors right interval m - 1 - j
@@ -214,12 +256,20 @@ def _wheel(centre_xhz, r: float, width: float, n: int = 20) -> tuple[np.ndarray,
     x_in, x_out = cx - out * width / 2, cx + out * width / 2
     rim_r = 0.62 * r
     rim = np.column_stack([np.zeros(n), ch + rim_r * np.cos(a), cz + rim_r * np.sin(a)])
-    v = np.concatenate([ring + [x_in, 0, 0], ring + [x_out, 0, 0], rim + [x_out + out * 0.005, 0, 0],
-                        [[x_in, ch, cz], [x_out + out * 0.012, ch, cz]]])
+    v = np.concatenate(
+        [
+            ring + [x_in, 0, 0],
+            ring + [x_out, 0, 0],
+            rim + [x_out + out * 0.005, 0, 0],
+            [[x_in, ch, cz], [x_out + out * 0.012, ch, cz]],
+        ]
+    )
     i = np.arange(n)
     j = (i + 1) % n
     tread = np.concatenate([np.column_stack([i, j, n + j]), np.column_stack([i, n + j, n + i])])
-    side_out = np.concatenate([np.column_stack([n + i, n + j, 2 * n + j]), np.column_stack([n + i, 2 * n + j, 2 * n + i])])
+    side_out = np.concatenate(
+        [np.column_stack([n + i, n + j, 2 * n + j]), np.column_stack([n + i, 2 * n + j, 2 * n + i])]
+    )
     side_in = np.column_stack([np.full(n, 3 * n), i, j])
     hub = np.column_stack([np.full(n, 3 * n + 1), 2 * n + i, 2 * n + j])
     centre = np.array([cx, ch, cz])
@@ -251,7 +301,7 @@ def _body(d: _Dims, rng: np.random.Generator):
         for wz in d.wheel_z:
             dz = z - wz
             if abs(dz) < arch_r:
-                h = max(h, d.wheel_r + np.sqrt(arch_r ** 2 - dz ** 2) * 0.92)
+                h = max(h, d.wheel_r + np.sqrt(arch_r**2 - dz**2) * 0.92)
         # bumpers rise towards the ends
         tf = (z - (L / 2 - end_front - 0.35)) / 0.35
         tr = ((-L / 2 + end_rear + 0.3) - z) / 0.3
@@ -275,12 +325,16 @@ def _body(d: _Dims, rng: np.random.Generator):
     # end caps: rings shrinking to a point, a rounded nose and a flatter tail
     caps = {}
     # linear scale steps keep the cap's faces close to trapezoids (no long slivers into the tip)
-    cap_scales = {"front": (0.93, 0.82, 0.68, 0.54, 0.40, 0.26, 0.12), "rear": (0.95, 0.85, 0.72, 0.58, 0.44, 0.30, 0.16)}
+    cap_scales = {
+        "front": (0.93, 0.82, 0.68, 0.54, 0.40, 0.26, 0.12),
+        "rear": (0.95, 0.85, 0.72, 0.58, 0.44, 0.30, 0.16),
+    }
     for end, depth in (("front", end_front), ("rear", end_rear)):
         base = rings[-1] if end == "front" else rings[0]
         sign = 1.0 if end == "front" else -1.0
-        centre = np.array([0.0, 0.5 * (base[:, 1].min() + base[:, 1].max()) + (0.05 if end == "front" else 0.0),
-                           base[0, 2]])
+        centre = np.array(
+            [0.0, 0.5 * (base[:, 1].min() + base[:, 1].max()) + (0.05 if end == "front" else 0.0), base[0, 2]]
+        )
         cap_rings = []
         for scale in cap_scales[end]:
             r = centre + (base - centre) * np.array([scale, scale, 0.0])
@@ -293,8 +347,9 @@ def _body(d: _Dims, rng: np.random.Generator):
         caps[end] = (cap_rings, tip)
 
     all_rings = caps["rear"][0][::-1] + rings + caps["front"][0]
-    region_of_ring = ([_REGION_REAR] * len(caps["rear"][0]) + [_REGION_BODY] * len(rings)
-                      + [_REGION_FRONT] * len(caps["front"][0]))
+    region_of_ring = (
+        [_REGION_REAR] * len(caps["rear"][0]) + [_REGION_BODY] * len(rings) + [_REGION_FRONT] * len(caps["front"][0])
+    )
     V = np.concatenate(all_rings + [caps["rear"][1][None], caps["front"][1][None]])
     nr = len(all_rings)
     tip_rear, tip_front = nr * m2, nr * m2 + 1
@@ -324,8 +379,17 @@ def _body(d: _Dims, rng: np.random.Generator):
     vol = np.sum(np.einsum("ij,ij->i", a, np.cross(b, c))) / 6
     if vol < 0:
         F = F[:, ::-1].copy()
-    marks = dict(z_ws=z_ws, z_rw=z_rw, z_a=z_door_a, z_b=z_door_b, z_c=z_door_c, z_front=zs[-1], z_rear=zs[0],
-                 top_at=top_at, width_at=width_at)
+    marks = dict(
+        z_ws=z_ws,
+        z_rw=z_rw,
+        z_a=z_door_a,
+        z_b=z_door_b,
+        z_c=z_door_c,
+        z_front=zs[-1],
+        z_rear=zs[0],
+        top_at=top_at,
+        width_at=width_at,
+    )
     return V, F, A, marks
 
 
@@ -379,8 +443,15 @@ def _assign(d: _Dims, V, F, A, marks) -> tuple[np.ndarray, np.ndarray]:
     cabin = green_h > 0.25 * H
     zc = z[cabin & body]
     g0, g1 = (zc.min(), zc.max()) if zc.size else (0.0, 0.0)
-    side_glass = body & (seg == _SEG_GREEN) & cabin & (z > g0 + 0.10) & (z < g1 - 0.06) \
-        & (np.abs(z - marks["z_b"]) > 0.06) & (h > d.belt + 0.03)
+    side_glass = (
+        body
+        & (seg == _SEG_GREEN)
+        & cabin
+        & (z > g0 + 0.10)
+        & (z < g1 - 0.06)
+        & (np.abs(z - marks["z_b"]) > 0.06)
+        & (h > d.belt + 0.03)
+    )
     mat[side_glass] = MAT["glass"]
     roof_slope = body & (seg == _SEG_ROOF) & (green_h > 0.05) & (green_h < 0.92 * (H - d.belt)) & (np.abs(x) < 0.72 * W)
     mat[roof_slope] = MAT["glass"]
@@ -388,8 +459,11 @@ def _assign(d: _Dims, V, F, A, marks) -> tuple[np.ndarray, np.ndarray]:
         rear_glass = rear & (h > d.belt + 0.05) & (np.abs(x) < 0.62 * W) & (h < top_h - 0.06)
         mat[rear_glass] = MAT["glass"]
     # bumpers and grille
-    bumper = (front | rear | (body & ((z > marks["z_front"] - 0.25) | (z < marks["z_rear"] + 0.2)))) \
-        & (h < 0.36 * H) & (label < 0)
+    bumper = (
+        (front | rear | (body & ((z > marks["z_front"] - 0.25) | (z < marks["z_rear"] + 0.2))))
+        & (h < 0.36 * H)
+        & (label < 0)
+    )
     mat[bumper] = MAT["plastic"]
     grille = front & (h > 0.33 * H) & (h < hl_lo + 0.02) & (np.abs(x) < 0.40 * W)
     mat[grille] = MAT["plastic"]
@@ -472,18 +546,22 @@ def make_car(kind: str, rng: np.random.Generator, name: str) -> SynthCar:
         for sx in (-1, 1):
             wv, wf, wm = _wheel((sx * (d.width - 0.13), d.wheel_r, wz), d.wheel_r, 0.22)
             mb.add(wv, wf, np.array([_REGION_WHEEL, 0, sx, 0]))
-            face_labels.append(np.full(len(wf), -1)); face_mats.append(wm)
+            face_labels.append(np.full(len(wf), -1))
+            face_mats.append(wm)
     # interior: dashboard, front seats, rear bench
     seat_w = d.width - 0.25
     z_a, z_b, z_c = marks["z_a"], marks["z_b"], marks["z_c"]
-    boxes = [((-seat_w, d.belt - 0.15, z_a - 0.05), (seat_w, d.belt + 0.02, z_a + 0.35)),
-             ((-seat_w + 0.05, 0.35, z_b + 0.05), (-0.1, d.belt + 0.25, z_b + 0.25)),
-             ((0.1, 0.35, z_b + 0.05), (seat_w - 0.05, d.belt + 0.25, z_b + 0.25)),
-             ((-seat_w + 0.05, 0.35, z_c), (seat_w - 0.05, d.belt + 0.2, z_c + 0.2))]
+    boxes = [
+        ((-seat_w, d.belt - 0.15, z_a - 0.05), (seat_w, d.belt + 0.02, z_a + 0.35)),
+        ((-seat_w + 0.05, 0.35, z_b + 0.05), (-0.1, d.belt + 0.25, z_b + 0.25)),
+        ((0.1, 0.35, z_b + 0.05), (seat_w - 0.05, d.belt + 0.25, z_b + 0.25)),
+        ((-seat_w + 0.05, 0.35, z_c), (seat_w - 0.05, d.belt + 0.2, z_c + 0.2)),
+    ]
     for lo, hi in boxes:
         bv, bf = _box(lo, hi)
         mb.add(bv, bf, np.array([_REGION_INTERIOR, 0, 0, 0]))
-        face_labels.append(np.full(len(bf), -1)); face_mats.append(np.full(len(bf), MAT["interior"]))
+        face_labels.append(np.full(len(bf), -1))
+        face_mats.append(np.full(len(bf), MAT["interior"]))
     V, F, _ = mb.build()
     labels = np.concatenate(face_labels)
     mats = np.concatenate(face_mats)

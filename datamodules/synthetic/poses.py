@@ -33,8 +33,12 @@ class PoseDistribution:
     camera_height: float = 1.86
     camera_height_std: float = 0.08
     # heading mixture: (weight, mean, std)
-    heading_modes: tuple[tuple[float, float, float], ...] = ((0.76, -0.04, 0.08), (0.14, -0.72, 0.12),
-                                                             (0.06, 0.8, 0.15), (0.04, np.pi, 0.15))
+    heading_modes: tuple[tuple[float, float, float], ...] = (
+        (0.76, -0.04, 0.08),
+        (0.14, -0.72, 0.12),
+        (0.06, 0.8, 0.15),
+        (0.04, np.pi, 0.15),
+    )
     uniform_heading_fraction: float = 0.25  # extra viewpoint diversity, not in the real data
     lateral_mean: float = 2.4
     lateral_std: float = 5.0
@@ -52,7 +56,9 @@ def car_frames(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     ups, fronts, centres = [], [], []
     for p in poses:
         R, t = pose_to_rt(p)
-        ups.append(R @ [0.0, -1.0, 0.0]); fronts.append(R @ [0.0, 0.0, 1.0]); centres.append(t)
+        ups.append(R @ [0.0, -1.0, 0.0])
+        fronts.append(R @ [0.0, 0.0, 1.0])
+        centres.append(t)
     return np.array(ups), np.array(fronts), np.array(centres)
 
 
@@ -73,8 +79,13 @@ def fit_pose_distribution(poses: np.ndarray) -> dict:
     heading = np.arctan2(fronts[:, 0], fronts[:, 2])
     A = np.c_[centres[:, 0], centres[:, 2], np.ones(len(centres))]
     plane, *_ = np.linalg.lstsq(A, centres[:, 1], rcond=None)
-    return {"up_mean": up, "up_std": float(ups.std(0).max()), "heading": heading, "plane": plane,
-            "lateral_over_depth": centres[:, 0] / centres[:, 2]}
+    return {
+        "up_mean": up,
+        "up_std": float(ups.std(0).max()),
+        "heading": heading,
+        "plane": plane,
+        "lateral_over_depth": centres[:, 0] / centres[:, 2],
+    }
 
 
 def road_rotation(up_cam: np.ndarray) -> np.ndarray:
@@ -128,9 +139,15 @@ def pose_on_road(road: Road, lateral: float, forward: float, heading: float, bot
     return rt_to_pose(R_g, t)
 
 
-def sample_car_positions(dist: PoseDistribution, rng: np.random.Generator, n: int, K: np.ndarray,
-                         size: tuple[int, int], min_gap: tuple[float, float] = (2.3, 5.6),
-                         max_tries: int = 200) -> list[tuple[float, float, float]]:
+def sample_car_positions(
+    dist: PoseDistribution,
+    rng: np.random.Generator,
+    n: int,
+    K: np.ndarray,
+    size: tuple[int, int],
+    min_gap: tuple[float, float] = (2.3, 5.6),
+    max_tries: int = 200,
+) -> list[tuple[float, float, float]]:
     """Up to ``n`` (lateral, forward, heading) triples on the road, in view and not overlapping."""
     W, H = size
     lo, hi = dist.distance_range

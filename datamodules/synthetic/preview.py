@@ -13,10 +13,20 @@ from augment.vocab import STATE_ITEMS
 from datamodules.apollocar3d import read_image
 from datamodules.vus_coco import decode_segmentation
 
-_SHORT = {"bonnet_lifted": "bonnet", "trunk_lifted": "trunk", "door_fl_open": "FL", "door_fr_open": "FR",
-          "door_bl_open": "BL", "door_br_open": "BR", "headlight_left_turn": "turnHL",
-          "headlight_right_turn": "turnHR", "taillight_left_turn": "turnTL", "taillight_right_turn": "turnTR",
-          "taillight_stop": "stop", "alarm": "alarm"}
+_SHORT = {
+    "bonnet_lifted": "bonnet",
+    "trunk_lifted": "trunk",
+    "door_fl_open": "FL",
+    "door_fr_open": "FR",
+    "door_bl_open": "BL",
+    "door_br_open": "BR",
+    "headlight_left_turn": "turnHL",
+    "headlight_right_turn": "turnHR",
+    "taillight_left_turn": "turnTL",
+    "taillight_right_turn": "turnTR",
+    "taillight_stop": "stop",
+    "alarm": "alarm",
+}
 
 
 def state_text(states) -> str:
@@ -46,8 +56,9 @@ def draw_labels(image: np.ndarray, anns: list[dict]) -> np.ndarray:
     return out
 
 
-def preview_sheet(world_dir: str | Path, out_path: str | Path, num: int = 6, columns: int = 2,
-                  tile_width: int = 846) -> Path:
+def preview_sheet(
+    world_dir: str | Path, out_path: str | Path, num: int = 6, columns: int = 2, tile_width: int = 846
+) -> Path:
     """Write a PNG sheet of the first ``num`` test images with labels drawn; returns its path."""
     world = Path(world_dir)
     doc = json.loads((world / "vus_test.json").read_text())
@@ -55,8 +66,9 @@ def preview_sheet(world_dir: str | Path, out_path: str | Path, num: int = 6, col
     for a in doc["annotations"]:
         by_image.setdefault(a["image_id"], []).append(a)
     # prefer images that show uncommon states
-    images = sorted(doc["images"], key=lambda im: (-sum(a["category_id"] == 2 for a in by_image.get(im["id"], [])),
-                                                     im["id"]))[:num]
+    images = sorted(
+        doc["images"], key=lambda im: (-sum(a["category_id"] == 2 for a in by_image.get(im["id"], [])), im["id"])
+    )[:num]
     images.sort(key=lambda im: im["id"])
     tiles = []
     for im in images:
@@ -69,7 +81,7 @@ def preview_sheet(world_dir: str | Path, out_path: str | Path, num: int = 6, col
     blank = np.zeros((th, tile_width, 3), np.uint8)
     rows = []
     for r in range(0, len(tiles), columns):
-        row = tiles[r:r + columns] + [blank] * (columns - len(tiles[r:r + columns]))
+        row = tiles[r : r + columns] + [blank] * (columns - len(tiles[r : r + columns]))
         rows.append(np.concatenate([np.pad(t, ((0, th - t.shape[0]), (0, 0), (0, 0))) for t in row], axis=1))
     sheet = np.concatenate(rows, axis=0)
     out_path = Path(out_path)

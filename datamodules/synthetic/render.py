@@ -200,7 +200,9 @@ def _structures_mesh(structures: list["Structure"], road: Road):
         c, s = np.cos(st.yaw), np.sin(st.yaw)
         axes_road = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
         Vb, Fb = _box_mesh(road.R @ _ground(st, road), road.R @ axes_road, st.half)
-        Vs.append(Vb); Fs.append(Fb + n); owner.append(np.full(len(Fb), k))
+        Vs.append(Vb)
+        Fs.append(Fb + n)
+        owner.append(np.full(len(Fb), k))
         n += len(Vb)
     return np.concatenate(Vs), np.concatenate(Fs), np.concatenate(owner)
 
@@ -338,9 +340,9 @@ def render_scene(scene: Scene) -> RenderResult:
         boxes += [(_ground(st, road), st.half, st.yaw) for st in scene.structures]
         vis = 1.0 - _shadow_mask(boxes, road, sun_road, K, (W, H)).ravel()[g]
         ao = np.ones(len(x))
-        for (cen, half, yaw) in car_boxes:
+        for cen, half, yaw in car_boxes:
             dist = _footprint_distance(Pg, (cen[0], cen[2]), (half[0] * 0.95, half[2] * 0.97), yaw)
-            ao *= 1.0 - 0.8 * np.exp(-(dist / 0.35) ** 2)
+            ao *= 1.0 - 0.8 * np.exp(-((dist / 0.35) ** 2))
         # the road is one plane: its sky irradiance and sun cosine are constants (Lambert; a rough road's
         # specular is negligible next to it)
         up_cam = -road.R[:, 1]
@@ -371,8 +373,9 @@ def render_scene(scene: Scene) -> RenderResult:
                 alb[has_win] = sub
             ndl = fn[fid] @ env.sun_direction
             view = -Pc / np.linalg.norm(Pc, axis=1, keepdims=True)
-            out[m] = shade(fn[fid], view, alb, env, specular=0.04, roughness=0.7,
-                           sun_visibility=(ndl > 0).astype(float))
+            out[m] = shade(
+                fn[fid], view, alb, env, specular=0.04, roughness=0.7, sun_visibility=(ndl > 0).astype(float)
+            )
         # aerial perspective: distant surfaces fade towards the horizon colour
         horizon = env.radiance(np.array([[0.0, 0.0, 1.0]]))[0]
         far = np.isfinite(depth)
@@ -385,9 +388,9 @@ def render_scene(scene: Scene) -> RenderResult:
         g = (mesh < 0) & np.isfinite(t_road)
         Pg = rays_road[g] * t_road[g, None]
         ao = np.ones(int(g.sum()))
-        for (cen, half, yaw) in car_boxes:
+        for cen, half, yaw in car_boxes:
             dist = _footprint_distance(Pg, (cen[0], cen[2]), (half[0] * 0.95, half[2] * 0.97), yaw)
-            ao *= 1.0 - 0.7 * np.exp(-(dist / 0.35) ** 2)
+            ao *= 1.0 - 0.7 * np.exp(-((dist / 0.35) ** 2))
         out[g] *= ao[:, None]
 
     glow = np.zeros((H, W, 3), dtype=np.float64)
@@ -415,14 +418,20 @@ def render_scene(scene: Scene) -> RenderResult:
         view = -Pc / np.linalg.norm(Pc, axis=1, keepdims=True)
         mat = car.asset.materials[fid].astype(np.int64)
         n_px = len(fid)
-        alb = np.empty((n_px, 3)); f0 = np.empty(n_px); rough = np.empty(n_px); ao = np.ones(n_px)
+        alb = np.empty((n_px, 3))
+        f0 = np.empty(n_px)
+        rough = np.empty(n_px)
+        ao = np.ones(n_px)
         for mid, (a, sp, r) in _MATERIAL_PARAMS.items():
             sel = mat == mid
             alb[sel] = car.paint if a is None else a
-            f0[sel] = sp; rough[sel] = r
+            f0[sel] = sp
+            rough[sel] = r
         back = back_all[m]
         interior = back | (mat == MAT["interior"])
-        alb[interior] = _INTERIOR[0]; f0[interior] = _INTERIOR[1]; rough[interior] = _INTERIOR[2]
+        alb[interior] = _INTERIOR[0]
+        f0[interior] = _INTERIOR[1]
+        rough[interior] = _INTERIOR[2]
         ao[interior] = 0.45
         # underside and wheel wells get less sky
         up = -road.R[:, 1]
@@ -437,7 +446,8 @@ def render_scene(scene: Scene) -> RenderResult:
         lit = np.zeros(H * W, bool)
         lit[np.nonzero(m)[0][emis.sum(1) > 0]] = True
         if lit.any():
-            gl = np.zeros((H * W, 3)); gl[lit] = emis[emis.sum(1) > 0] * 0.25
+            gl = np.zeros((H * W, 3))
+            gl[lit] = emis[emis.sum(1) > 0] * 0.25
             glow += gl.reshape(H, W, 3)
     img = out.reshape(H, W, 3)
     if glow.any():
@@ -446,5 +456,4 @@ def render_scene(scene: Scene) -> RenderResult:
     # mild sensor noise, fixed by the scene's seed so paired renders share it
     noise = np.random.default_rng(scene.noise_seed).normal(0.0, 0.004, size=(H, W, 1))
     img = img * 1.05 + noise
-    return RenderResult(image=linear_to_srgb(img), raster=raster, instance_masks=instance_masks,
-                        part_masks=part_masks)
+    return RenderResult(image=linear_to_srgb(img), raster=raster, instance_masks=instance_masks, part_masks=part_masks)

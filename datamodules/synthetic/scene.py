@@ -11,8 +11,21 @@ from datamodules.synthetic.poses import PoseDistribution, Road, pose_on_road, sa
 from datamodules.synthetic.render import CarAsset, CarInstance, Scene, Structure
 
 # Typical car paint colours (sRGB), most cars white/black/grey/silver as on Chinese roads.
-_PAINTS = np.array([[235, 235, 232], [20, 20, 22], [130, 132, 135], [185, 187, 190], [150, 20, 22],
-                    [25, 45, 110], [60, 80, 140], [190, 175, 145], [90, 30, 30], [40, 70, 50]], dtype=np.float64)
+_PAINTS = np.array(
+    [
+        [235, 235, 232],
+        [20, 20, 22],
+        [130, 132, 135],
+        [185, 187, 190],
+        [150, 20, 22],
+        [25, 45, 110],
+        [60, 80, 140],
+        [190, 175, 145],
+        [90, 30, 30],
+        [40, 70, 50],
+    ],
+    dtype=np.float64,
+)
 _PAINT_P = np.array([0.28, 0.2, 0.13, 0.14, 0.06, 0.05, 0.04, 0.04, 0.03, 0.03])
 
 
@@ -32,8 +45,13 @@ def sample_environment(road: Road, rng: np.random.Generator) -> EnvMap:
     sun_road = np.array([np.cos(elev) * np.sin(azim), -np.sin(elev), np.cos(elev) * np.cos(azim)])
     overcast = rng.random() < 0.3
     if overcast:
-        return EnvMap.sky(road.R @ sun_road, rng=rng, zenith=(0.55, 0.6, 0.68), horizon=(0.8, 0.82, 0.85),
-                          sun_irradiance=(0.5, 0.5, 0.5))
+        return EnvMap.sky(
+            road.R @ sun_road,
+            rng=rng,
+            zenith=(0.55, 0.6, 0.68),
+            horizon=(0.8, 0.82, 0.85),
+            sun_irradiance=(0.5, 0.5, 0.5),
+        )
     return EnvMap.sky(road.R @ sun_road, rng=rng)
 
 
@@ -47,22 +65,33 @@ def sample_structures(rng: np.random.Generator, road_half_width: float) -> list[
             d = rng.uniform(8, 16)
             x = side * (road_half_width + rng.uniform(4.5, 9) + d / 2)
             tone = rng.uniform(0.25, 0.6) * np.array([1.0, rng.uniform(0.92, 1.0), rng.uniform(0.8, 0.98)])
-            out.append(Structure(np.array([x, -h / 2 + 0.0, z + w / 2]), np.array([d / 2, h / 2, w / 2]),
-                                 0.0, tone, windows=True))
+            out.append(
+                Structure(
+                    np.array([x, -h / 2 + 0.0, z + w / 2]), np.array([d / 2, h / 2, w / 2]), 0.0, tone, windows=True
+                )
+            )
             z += w + rng.uniform(1, 8)
         # trees and poles along the pavement
         z = rng.uniform(3, 10)
         while z < 120:
             x = side * (road_half_width + rng.uniform(1.2, 2.2))
             if rng.random() < 0.6:
-                out.append(Structure(np.array([x, -1.4, z]), np.array([0.15, 1.4, 0.15]), 0.0,
-                                     np.array([0.12, 0.09, 0.06])))
+                out.append(
+                    Structure(np.array([x, -1.4, z]), np.array([0.15, 1.4, 0.15]), 0.0, np.array([0.12, 0.09, 0.06]))
+                )
                 r = rng.uniform(1.2, 2.2)
-                out.append(Structure(np.array([x, -2.8 - r, z]), np.array([r, r * 0.9, r]), rng.uniform(0, 1.5),
-                                     np.array([0.05, 0.12, 0.04]) * rng.uniform(0.7, 1.3)))
+                out.append(
+                    Structure(
+                        np.array([x, -2.8 - r, z]),
+                        np.array([r, r * 0.9, r]),
+                        rng.uniform(0, 1.5),
+                        np.array([0.05, 0.12, 0.04]) * rng.uniform(0.7, 1.3),
+                    )
+                )
             else:
-                out.append(Structure(np.array([x, -3.5, z]), np.array([0.08, 3.5, 0.08]), 0.0,
-                                     np.array([0.35, 0.35, 0.36])))
+                out.append(
+                    Structure(np.array([x, -3.5, z]), np.array([0.08, 3.5, 0.08]), 0.0, np.array([0.35, 0.35, 0.36]))
+                )
             z += rng.uniform(8, 20)
     return out
 
@@ -106,10 +135,18 @@ def _road_from_real(poses: list[np.ndarray], assets_bottom: float) -> Road:
     return Road(R=road_rotation(up), camera_height=float(np.median(heights)))
 
 
-def sample_scene(rng: np.random.Generator, assets: list[CarAsset], K: np.ndarray, size: tuple[int, int],
-                 dist: PoseDistribution, uncommon_fraction: float = 0.0, cars_per_image: tuple[int, int] = (2, 7),
-                 real_poses: list[np.ndarray] | None = None, background: np.ndarray | None = None,
-                 stateful: list[bool] | None = None) -> Scene:
+def sample_scene(
+    rng: np.random.Generator,
+    assets: list[CarAsset],
+    K: np.ndarray,
+    size: tuple[int, int],
+    dist: PoseDistribution,
+    uncommon_fraction: float = 0.0,
+    cars_per_image: tuple[int, int] = (2, 7),
+    real_poses: list[np.ndarray] | None = None,
+    background: np.ndarray | None = None,
+    stateful: list[bool] | None = None,
+) -> Scene:
     """One scene. ``real_poses``: use these poses as they are (one car each, models drawn at random).
     ``stateful[i]``: whether asset i has movable parts/lights and may take an uncommon state."""
     road_half_width = float(rng.choice([7.0, 10.5, 14.0]))
@@ -129,13 +166,26 @@ def sample_scene(rng: np.random.Generator, assets: list[CarAsset], K: np.ndarray
     for x, z, heading, real in slots:
         a = int(rng.integers(len(assets)))
         asset = assets[a]
-        pose = np.asarray(real, dtype=np.float64) if real is not None else \
-            pose_on_road(road, x, z, heading, asset.bottom_y)
+        pose = (
+            np.asarray(real, dtype=np.float64)
+            if real is not None
+            else pose_on_road(road, x, z, heading, asset.bottom_y)
+        )
         car = CarInstance(asset=asset, pose=pose, paint=sample_paint(rng))
         if uncommon_fraction > 0 and (stateful is None or stateful[a]) and rng.random() < uncommon_fraction:
             car.opened, car.lights = sample_states(asset, rng)
         cars.append(car)
     asphalt = _srgb_lin(np.array([72, 72, 74]) * rng.uniform(0.8, 1.2))
-    return Scene(K=K, size=size, road=road, env=env, cars=cars, structures=structures,
-                 road_half_width=road_half_width, lane_width=lane_width, asphalt=asphalt,
-                 noise_seed=int(rng.integers(2 ** 31)), background=background)
+    return Scene(
+        K=K,
+        size=size,
+        road=road,
+        env=env,
+        cars=cars,
+        structures=structures,
+        road_half_width=road_half_width,
+        lane_width=lane_width,
+        asphalt=asphalt,
+        noise_seed=int(rng.integers(2**31)),
+        background=background,
+    )

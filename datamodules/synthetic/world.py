@@ -183,8 +183,18 @@ def _scene_for(split: str, index: int) -> Scene:
         bg = cv2.resize(read_image(bgs[int(rng.integers(len(bgs)))]), (W, H), interpolation=cv2.INTER_AREA)
     dist = PoseDistribution(**s.pose_distribution)
     frac = s.uncommon_fraction if split == "test" else 0.0
-    return sample_scene(rng, A.assets, K, (W, H), dist, uncommon_fraction=frac, cars_per_image=s.cars_per_image,
-                        real_poses=poses, background=bg, stateful=A.stateful)
+    return sample_scene(
+        rng,
+        A.assets,
+        K,
+        (W, H),
+        dist,
+        uncommon_fraction=frac,
+        cars_per_image=s.cars_per_image,
+        real_poses=poses,
+        background=bg,
+        stateful=A.stateful,
+    )
 
 
 def _visible_rate(car: CarInstance, scene: Scene, visible: int) -> float:
@@ -198,8 +208,14 @@ def _car_poses(scene: Scene, res: RenderResult) -> list[CarPose]:
     out = []
     for car, m in zip(scene.cars, res.instance_masks):
         area = int(m.sum())
-        out.append(CarPose(car_id=car.asset.car_id, pose=np.asarray(car.pose, dtype=np.float64), area=float(area),
-                           visible_rate=_visible_rate(car, scene, area)))
+        out.append(
+            CarPose(
+                car_id=car.asset.car_id,
+                pose=np.asarray(car.pose, dtype=np.float64),
+                area=float(area),
+                visible_rate=_visible_rate(car, scene, area),
+            )
+        )
     return out
 
 
@@ -227,15 +243,22 @@ def _coco_annotations(scene: Scene, res: RenderResult, min_area: int) -> list[di
         if area < min_area:
             continue
         states = car.state_vector()
-        anns.append({
-            "category_id": category_from_states(states),
-            "bbox": list(bbox_from_mask(m)), "segmentation": encode_mask(m), "area": float(area), "iscrowd": 0,
-            "segmentation_part": encode_mask(pm) if pm.any() else [],
-            "states": [int(x) for x in states], "car_id": int(car.asset.car_id),
-            "pose": [float(x) for x in car.pose], "car_index": i,
-            "opened_parts": {k: float(np.rad2deg(v)) for k, v in car.opened.items()},
-            "lights": list(car.lights),
-        })
+        anns.append(
+            {
+                "category_id": category_from_states(states),
+                "bbox": list(bbox_from_mask(m)),
+                "segmentation": encode_mask(m),
+                "area": float(area),
+                "iscrowd": 0,
+                "segmentation_part": encode_mask(pm) if pm.any() else [],
+                "states": [int(x) for x in states],
+                "car_id": int(car.asset.car_id),
+                "pose": [float(x) for x in car.pose],
+                "car_index": i,
+                "opened_parts": {k: float(np.rad2deg(v)) for k, v in car.opened.items()},
+                "lights": list(car.lights),
+            }
+        )
     return anns
 
 
@@ -248,8 +271,12 @@ def _render_job(job: tuple[str, int, str]) -> dict:
         return _paired_job(scene, index, image_id)
     res = render_scene(scene)
     people = _add_people(scene, res, index) if split == "test" and s.people_fraction > 0 else []
-    out = {"split": split, "image_id": image_id, "jpg": _encode_jpg(res.image, s.jpeg_quality),
-           "cars": _car_poses(scene, res)}
+    out = {
+        "split": split,
+        "image_id": image_id,
+        "jpg": _encode_jpg(res.image, s.jpeg_quality),
+        "cars": _car_poses(scene, res),
+    }
     if split == "test":
         out["annotations"] = _coco_annotations(scene, res, s.min_area) + _person_annotations(people, s.min_area)
     return out
@@ -266,8 +293,16 @@ def _add_people(scene: Scene, res: RenderResult, index: int) -> list:
     s: WorldSettings = _WORKER["s"]
     A: _Assets = _WORKER["assets"]
     rng = np.random.default_rng(np.random.SeedSequence([s.seed, _SPLIT_CODE["test"], index, 3]))
-    cars = [SimpleNamespace(vertices=c.asset.model.vertices, faces=c.asset.model.faces, pose=c.pose,
-                            parts=c.asset.parts, model=A.names[c.asset.car_id]) for c in scene.cars]
+    cars = [
+        SimpleNamespace(
+            vertices=c.asset.model.vertices,
+            faces=c.asset.model.faces,
+            pose=c.pose,
+            parts=c.asset.parts,
+            model=A.names[c.asset.car_id],
+        )
+        for c in scene.cars
+    ]
     opened = [(i, part, angle) for i, c in enumerate(scene.cars) for part, angle in c.opened.items()]
     # Occluders are the cars and roadside structures; the road and sky are behind any person on the road.
     r = res.raster
@@ -276,8 +311,7 @@ def _add_people(scene: Scene, res: RenderResult, index: int) -> list:
     state.depth[solid] = r.depth[solid]
     state.mesh_id[solid] = r.mesh_id[solid]
     image = res.image.copy()
-    people = add_people(image, state, scene.K, cars, opened, s.people_fraction, rng, scene.env,
-                        max_people=s.max_people)
+    people = add_people(image, state, scene.K, cars, opened, s.people_fraction, rng, scene.env, max_people=s.max_people)
     res.image[:] = image
     for p in people:
         hidden = p.mask | p.object_mask
@@ -296,12 +330,18 @@ def _person_annotations(people: list, min_area: int) -> list[dict]:
         if p.area < min_area:
             continue
         kp = np.asarray(p.keypoints, dtype=np.float64)
-        anns.append({
-            "category_id": CATEGORY_PERSON, "bbox": [float(v) for v in p.bbox], "segmentation": encode_mask(p.mask),
-            "area": float(p.area), "iscrowd": 0, "keypoints": [v for x, y, vis in kp for v in (float(x), float(y), int(vis))],
-            "num_keypoints": int((kp[:, 2] > 0).sum()),
-            "interaction": {"vehicle_car_index": int(p.car_index), "part": p.part, "label": p.label},
-        })
+        anns.append(
+            {
+                "category_id": CATEGORY_PERSON,
+                "bbox": [float(v) for v in p.bbox],
+                "segmentation": encode_mask(p.mask),
+                "area": float(p.area),
+                "iscrowd": 0,
+                "keypoints": [v for x, y, vis in kp for v in (float(x), float(y), int(vis))],
+                "num_keypoints": int((kp[:, 2] > 0).sum()),
+                "interaction": {"vehicle_car_index": int(p.car_index), "part": p.part, "label": p.label},
+            }
+        )
     return anns
 
 
@@ -314,8 +354,7 @@ def _paired_job(scene: Scene, index: int, pair_id: str) -> dict:
         car.opened, car.lights = {}, ()
     closed = render_scene(scene)
     areas = np.array([m.sum() for m in closed.instance_masks], dtype=np.float64)
-    candidates = [i for i, c in enumerate(scene.cars)
-                  if c.asset.parts.movable() and areas[i] >= max(s.min_area, 400)]
+    candidates = [i for i, c in enumerate(scene.cars) if c.asset.parts.movable() and areas[i] >= max(s.min_area, 400)]
     if not candidates:
         candidates = [i for i, c in enumerate(scene.cars) if c.asset.parts.movable()]
     if not candidates:
@@ -329,19 +368,33 @@ def _paired_job(scene: Scene, index: int, pair_id: str) -> dict:
     opened = render_scene(scene)
     hinge = car.asset.parts.parts[part].hinge
     meta = {
-        "format": "vusnet-synth-pair/1", "pair_id": pair_id, "image_size": list(scene.size),
-        "K": np.asarray(scene.K).tolist(), "car_index": target, "car_id": int(car.asset.car_id),
-        "model": A.names[car.asset.car_id], "pose": [float(x) for x in car.pose], "part": part,
-        "state_item": PART_OPEN_STATE[part], "angle_deg": float(np.rad2deg(angle)), "angle_rad": angle,
+        "format": "vusnet-synth-pair/1",
+        "pair_id": pair_id,
+        "image_size": list(scene.size),
+        "K": np.asarray(scene.K).tolist(),
+        "car_index": target,
+        "car_id": int(car.asset.car_id),
+        "model": A.names[car.asset.car_id],
+        "pose": [float(x) for x in car.pose],
+        "part": part,
+        "state_item": PART_OPEN_STATE[part],
+        "angle_deg": float(np.rad2deg(angle)),
+        "angle_rad": angle,
         "hinge": {"origin": hinge.origin.tolist(), "direction": hinge.direction.tolist()},
-        "sun_direction": scene.env.sun_direction.tolist(), "sun_irradiance": scene.env.sun_irradiance.tolist(),
+        "sun_direction": scene.env.sun_direction.tolist(),
+        "sun_irradiance": scene.env.sun_irradiance.tolist(),
         "cars": [{"car_id": int(c.asset.car_id), "pose": [float(x) for x in c.pose]} for c in scene.cars],
     }
-    return {"split": "paired", "image_id": pair_id, "meta": meta,
-            "closed": _encode_png(closed.image), "opened": _encode_png(opened.image),
-            "instance_closed": _encode_png(closed.instance_masks[target].astype(np.uint8) * 255),
-            "instance_opened": _encode_png(opened.instance_masks[target].astype(np.uint8) * 255),
-            "part_mask": _encode_png(opened.part_masks[target].astype(np.uint8) * 255)}
+    return {
+        "split": "paired",
+        "image_id": pair_id,
+        "meta": meta,
+        "closed": _encode_png(closed.image),
+        "opened": _encode_png(opened.image),
+        "instance_closed": _encode_png(closed.instance_masks[target].astype(np.uint8) * 255),
+        "instance_opened": _encode_png(opened.instance_masks[target].astype(np.uint8) * 255),
+        "part_mask": _encode_png(opened.part_masks[target].astype(np.uint8) * 255),
+    }
 
 
 # ------------------------------------------------------------------------------------------------ build
@@ -418,8 +471,14 @@ def build_world(out_dir: str | Path, progress: bool = True, **settings) -> Path:
                 if inter is not None:  # a person: name its car by annotation id (dropped if the car was not kept)
                     if inter["vehicle_car_index"] not in car_ids:
                         continue
-                    a = {**a, "interaction": {"vehicle": car_ids[inter["vehicle_car_index"]], "part": inter["part"],
-                                              "label": inter["label"]}}
+                    a = {
+                        **a,
+                        "interaction": {
+                            "vehicle": car_ids[inter["vehicle_car_index"]],
+                            "part": inter["part"],
+                            "label": inter["label"],
+                        },
+                    }
                 annotations.append({"id": len(annotations) + 1, "image_id": img_id, **a})
                 if "car_index" in a:
                     car_ids[a["car_index"]] = len(annotations)
@@ -442,23 +501,35 @@ def build_world(out_dir: str | Path, progress: bool = True, **settings) -> Path:
     if bar is not None:
         bar.close()
     n_val = int(round(len(train_ids) * s.val_fraction)) if len(train_ids) > 1 else 0
-    val_ids = train_ids[len(train_ids) - n_val:] if n_val else []
-    tr_ids = train_ids[:len(train_ids) - n_val]
+    val_ids = train_ids[len(train_ids) - n_val :] if n_val else []
+    tr_ids = train_ids[: len(train_ids) - n_val]
     (out / "split" / "train.txt").write_text("".join(f"{i}.jpg\n" for i in tr_ids))
     (out / "split" / "val.txt").write_text("".join(f"{i}.jpg\n" for i in val_ids))
     (out / "test" / "split").mkdir(exist_ok=True)
-    (out / "test" / "split" / "test.txt").write_text(
-        "".join(f"{Path(im['file_name']).name}\n" for im in test_images))
-    coco = {"info": {"description": "vusnet synthetic world, VUS-format test split (3D-rendered uncommon states)",
-                     "version": str(WORLD_FORMAT_VERSION), "image_root": "."},
-            "images": test_images, "categories": [dict(c) for c in CATEGORIES], "annotations": annotations}
+    (out / "test" / "split" / "test.txt").write_text("".join(f"{Path(im['file_name']).name}\n" for im in test_images))
+    coco = {
+        "info": {
+            "description": "vusnet synthetic world, VUS-format test split (3D-rendered uncommon states)",
+            "version": str(WORLD_FORMAT_VERSION),
+            "image_root": ".",
+        },
+        "images": test_images,
+        "categories": [dict(c) for c in CATEGORIES],
+        "annotations": annotations,
+    }
     (out / "vus_test.json").write_text(json.dumps(coco, separators=(",", ":")))
     settings_doc = asdict(s)
     settings_doc.pop("workers")
-    (out / "world.json").write_text(json.dumps({"format": WORLD_FORMAT_VERSION, "settings": settings_doc},
-                                               indent=1, default=list))
-    log.info("synthetic world: %d train/val + %d test images in %.1f s -> %s", len(train_ids), len(test_images),
-             time.perf_counter() - t0, out)
+    (out / "world.json").write_text(
+        json.dumps({"format": WORLD_FORMAT_VERSION, "settings": settings_doc}, indent=1, default=list)
+    )
+    log.info(
+        "synthetic world: %d train/val + %d test images in %.1f s -> %s",
+        len(train_ids),
+        len(test_images),
+        time.perf_counter() - t0,
+        out,
+    )
     return out
 
 
@@ -522,9 +593,15 @@ def load_pair(pair_dir: str | Path) -> PairedSample:
             raise FileNotFoundError(f"{d / name}.png: missing or unreadable")
         return m > 127
 
-    return PairedSample(pair_id=meta["pair_id"], closed=read_image(d / "closed.png"), opened=read_image(d / "opened.png"),
-                        instance_closed=mask("instance_closed"), instance_opened=mask("instance_opened"),
-                        part_mask=mask("part_mask"), opening=meta)
+    return PairedSample(
+        pair_id=meta["pair_id"],
+        closed=read_image(d / "closed.png"),
+        opened=read_image(d / "opened.png"),
+        instance_closed=mask("instance_closed"),
+        instance_opened=mask("instance_opened"),
+        part_mask=mask("part_mask"),
+        opening=meta,
+    )
 
 
 def load_pairs(world_dir: str | Path) -> list[PairedSample]:

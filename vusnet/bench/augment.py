@@ -52,8 +52,9 @@ FIXTURE_PARTS = PROJECT_ROOT / "tests" / "fixtures" / "parts"
 
 
 def _car_paint(i: int) -> np.ndarray:
-    palette = np.array([[170, 30, 30], [40, 70, 150], [200, 200, 205], [40, 40, 45], [180, 140, 40],
-                        [60, 120, 80]], np.float32)
+    palette = np.array(
+        [[170, 30, 30], [40, 70, 150], [200, 200, 205], [40, 40, 45], [180, 140, 40], [60, 120, 80]], np.float32
+    )
     return palette[i % len(palette)]
 
 
@@ -112,14 +113,19 @@ def render_shaded(scene, motions: dict | None = None, light=(0.35, -0.8, -0.45))
         back = raster.backface[m]
         n[back] *= -1
         lam = np.clip(n @ L, 0, 1)
-        checker = ((np.floor(P[:, 0] * 6) + np.floor(P[:, 1] * 6) + np.floor(P[:, 2] * 6)) % 2)
+        checker = (np.floor(P[:, 0] * 6) + np.floor(P[:, 1] * 6) + np.floor(P[:, 2] * 6)) % 2
         stripes = 0.5 + 0.5 * np.sin(P[:, 2] * 23.0 + P[:, 1] * 11.0)
         tex = 0.78 + 0.14 * checker + 0.08 * stripes
         col = _car_paint(i)[None, :] * (0.3 + 0.7 * lam)[:, None] * tex[:, None]
         fp = data.face_part[fid]
         from augment.vocab import PART_NAMES
-        for name, c in (("headlight_left", (235, 235, 225)), ("headlight_right", (235, 235, 225)),
-                        ("taillight_left", (120, 15, 15)), ("taillight_right", (120, 15, 15))):
+
+        for name, c in (
+            ("headlight_left", (235, 235, 225)),
+            ("headlight_right", (235, 235, 225)),
+            ("taillight_left", (120, 15, 15)),
+            ("taillight_right", (120, 15, 15)),
+        ):
             sel = fp == PART_NAMES.index(name)
             col[sel] = np.asarray(c, np.float32) * (0.6 + 0.4 * lam[sel, None])
         col[back] = (np.array([38, 36, 34], np.float32) * (0.6 + 0.4 * lam[back, None])) * tex[back, None]
@@ -177,8 +183,18 @@ def build_scene(models: dict, cars, size: tuple[int, int]):
         if name not in models:
             name = names[c.car_id % len(names)]
         m, parts = models[name]
-        scene_cars.append(SceneCar(vertices=m.vertices, faces=m.faces, pose=np.asarray(c.pose), parts=parts,
-                                   model=name, car_id=c.car_id, visible_rate=c.visible_rate, area=c.area))
+        scene_cars.append(
+            SceneCar(
+                vertices=m.vertices,
+                faces=m.faces,
+                pose=np.asarray(c.pose),
+                parts=parts,
+                model=name,
+                car_id=c.car_id,
+                visible_rate=c.visible_rate,
+                area=c.area,
+            )
+        )
     scene = Scene(image=np.zeros((size[1], size[0], 3), np.uint8), K=K, cars=scene_cars)
     scene.image = render_shaded(scene)
     return scene
@@ -218,16 +234,16 @@ def _psnr_ssim(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> tuple[float, f
     a = a.astype(np.float64)
     b = b.astype(np.float64)
     mse = float(((a[mask] - b[mask]) ** 2).mean())
-    psnr = 10 * np.log10(255.0 ** 2 / max(mse, 1e-10))
+    psnr = 10 * np.log10(255.0**2 / max(mse, 1e-10))
     ya = a @ np.array([0.299, 0.587, 0.114])
     yb = b @ np.array([0.299, 0.587, 0.114])
     blur = lambda x: cv2.GaussianBlur(x, (7, 7), 1.5)
     mu_a, mu_b = blur(ya), blur(yb)
-    saa = blur(ya * ya) - mu_a ** 2
-    sbb = blur(yb * yb) - mu_b ** 2
+    saa = blur(ya * ya) - mu_a**2
+    sbb = blur(yb * yb) - mu_b**2
     sab = blur(ya * yb) - mu_a * mu_b
     c1, c2 = (0.01 * 255) ** 2, (0.03 * 255) ** 2
-    ssim = ((2 * mu_a * mu_b + c1) * (2 * sab + c2)) / ((mu_a ** 2 + mu_b ** 2 + c1) * (saa + sbb + c2))
+    ssim = ((2 * mu_a * mu_b + c1) * (2 * sab + c2)) / ((mu_a**2 + mu_b**2 + c1) * (saa + sbb + c2))
     return float(psnr), float(ssim[mask].mean())
 
 
@@ -264,9 +280,17 @@ class _FidelityAccumulator:
         self.count += 1
 
     def result(self) -> dict:
-        out = {w: {e: {"psnr": median(self.values[(w, e)][0]), "ssim": median(self.values[(w, e)][1]),
-                       "beats_unedited": self.wins[(w, e)] / self.count if self.count else float("nan")}
-                   for e in ENVMAP_KEYS} for w in WARP_NAMES}
+        out = {
+            w: {
+                e: {
+                    "psnr": median(self.values[(w, e)][0]),
+                    "ssim": median(self.values[(w, e)][1]),
+                    "beats_unedited": self.wins[(w, e)] / self.count if self.count else float("nan"),
+                }
+                for e in ENVMAP_KEYS
+            }
+            for w in WARP_NAMES
+        }
         out["unedited"] = {"psnr": median(self.unedited[0]), "ssim": median(self.unedited[1])}
         out["count"] = self.count
         return out
@@ -313,16 +337,28 @@ def _fidelity(models, pose_files, size, max_pairs=24, seed=0) -> dict:
 # ------------------------------------------------------------------------- fidelity on paired renders
 
 
-def paired_world_settings(pairs: int, resolution: tuple[int, int], world_models: str = "synthetic",
-                          models_dir: str | None = None, parts_dir: str | None = None,
-                          poses_dir: str | None = None) -> dict:
+def paired_world_settings(
+    pairs: int,
+    resolution: tuple[int, int],
+    world_models: str = "synthetic",
+    models_dir: str | None = None,
+    parts_dir: str | None = None,
+    poses_dir: str | None = None,
+) -> dict:
     """``ensure_world`` settings of the paired world the fidelity benchmark measures on (no train/test
     images: only ``pairs`` paired renders)."""
-    s = {"num_images": 0, "num_test_images": 0, "paired": True, "num_pairs": int(pairs),
-         "resolution": tuple(int(x) for x in resolution), "seed": 0}
+    s = {
+        "num_images": 0,
+        "num_test_images": 0,
+        "paired": True,
+        "num_pairs": int(pairs),
+        "resolution": tuple(int(x) for x in resolution),
+        "seed": 0,
+    }
     if world_models == "real":
-        s.update(models_dir=str(models_dir), parts_dir=str(_parts_folder(models_dir, parts_dir)),
-                 poses_dir=str(poses_dir))
+        s.update(
+            models_dir=str(models_dir), parts_dir=str(_parts_folder(models_dir, parts_dir)), poses_dir=str(poses_dir)
+        )
     elif world_models != "synthetic":
         raise SystemExit(f"world_models must be synthetic or real, got {world_models!r}")
     return s
@@ -401,8 +437,16 @@ class PairedWorldScenes:
                 raise ValueError(f"{where}: cars[{j}].car_id {c['car_id']} is not in {self.root / 'car_models.csv'}")
             name = self.names[int(c["car_id"])]
             m, parts = self.model(name)
-            cars.append(SceneCar(vertices=m.vertices, faces=m.faces, pose=np.asarray(c["pose"], np.float64),
-                                 parts=parts, model=name, car_id=int(c["car_id"])))
+            cars.append(
+                SceneCar(
+                    vertices=m.vertices,
+                    faces=m.faces,
+                    pose=np.asarray(c["pose"], np.float64),
+                    parts=parts,
+                    model=name,
+                    car_id=int(c["car_id"]),
+                )
+            )
         i = int(meta["car_index"])
         if not 0 <= i < len(cars) or cars[i].model != meta["model"]:
             raise ValueError(f"{where}: car_index {i} does not name model {meta['model']!r} in cars")
@@ -435,8 +479,11 @@ def paired_fidelity(world_dir: str | Path, min_region: int = 50) -> dict:
 
 def _print_fidelity(title: str, fid: dict) -> None:
     print(f"\n{title} ({fid['count']} pairs, median over the opened part's region)")
-    rows = [[w, e, fid[w][e]["psnr"], fid[w][e]["ssim"], f"{fid[w][e]['beats_unedited']:.2f}"]
-            for w in WARP_NAMES for e in ENVMAP_KEYS]
+    rows = [
+        [w, e, fid[w][e]["psnr"], fid[w][e]["ssim"], f"{fid[w][e]['beats_unedited']:.2f}"]
+        for w in WARP_NAMES
+        for e in ENVMAP_KEYS
+    ]
     rows.append(["unedited (closed image)", "-", fid["unedited"]["psnr"], fid["unedited"]["ssim"], "-"])
     print_table(["warp", "envmap", "PSNR dB", "SSIM", "PSNR beats unedited"], rows)
 
@@ -450,15 +497,25 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def main(argv: list[str]) -> dict:
-    args = parse_kv(argv, {
-        "repeat": 3, "train_width": 1333, "speed": True, "fidelity": False, "files": 6,
-        "fidelity_source": "synthetic", "pairs": 24, "fidelity_resolution": "846x677",
-        "world_models": "synthetic", "world": "",
-        "models_dir": str(SHARED_DIR / "apollocar3d" / "car_models_json"),
-        "parts_dir": "auto",
-        "poses_dir": str(SHARED_DIR / "apollocar3d" / "car_poses"),
-        "out": "",
-    })
+    args = parse_kv(
+        argv,
+        {
+            "repeat": 3,
+            "train_width": 1333,
+            "speed": True,
+            "fidelity": False,
+            "files": 6,
+            "fidelity_source": "synthetic",
+            "pairs": 24,
+            "fidelity_resolution": "846x677",
+            "world_models": "synthetic",
+            "world": "",
+            "models_dir": str(SHARED_DIR / "apollocar3d" / "car_models_json"),
+            "parts_dir": "auto",
+            "poses_dir": str(SHARED_DIR / "apollocar3d" / "car_poses"),
+            "out": "",
+        },
+    )
     source = args["fidelity_source"]
     if source not in ("synthetic", "real", "both"):
         raise SystemExit(f"fidelity_source must be synthetic, real or both, got {source!r}")
@@ -495,9 +552,14 @@ def main(argv: list[str]) -> dict:
         else:
             from datamodules.synthetic import ensure_world
 
-            settings = paired_world_settings(args["pairs"], _size(args["fidelity_resolution"]),
-                                             args["world_models"], args["models_dir"], args["parts_dir"],
-                                             args["poses_dir"])
+            settings = paired_world_settings(
+                args["pairs"],
+                _size(args["fidelity_resolution"]),
+                args["world_models"],
+                args["models_dir"],
+                args["parts_dir"],
+                args["poses_dir"],
+            )
             world = ensure_world(settings, progress=False)
         fid = paired_fidelity(world)
         fid["world"] = str(world)

@@ -10,8 +10,9 @@ from __future__ import annotations
 import numpy as np
 
 
-def numpy_zbuffer(vertices_cam: np.ndarray, faces: np.ndarray, K: np.ndarray, height: int, width: int,
-                  near: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+def numpy_zbuffer(
+    vertices_cam: np.ndarray, faces: np.ndarray, K: np.ndarray, height: int, width: int, near: float = 0.05
+) -> tuple[np.ndarray, np.ndarray]:
     """(depth (H, W) float64 inf-empty, face_id (H, W) int64 -1-empty)."""
     P = vertices_cam @ K.T
     z = vertices_cam[:, 2]
@@ -25,8 +26,11 @@ def numpy_zbuffer(vertices_cam: np.ndarray, faces: np.ndarray, K: np.ndarray, he
     hi = np.clip(np.floor(tri.max(axis=1)), -1, [width - 1, height - 1]).astype(np.int64)
     nx = np.maximum(hi[:, 0] - lo[:, 0] + 1, 0)
     ny = np.maximum(hi[:, 1] - lo[:, 1] + 1, 0)
-    inside_img = (tri.max(axis=1) >= 0).all(axis=1) & (tri.min(axis=1)[:, 0] <= width - 1) & \
-        (tri.min(axis=1)[:, 1] <= height - 1)
+    inside_img = (
+        (tri.max(axis=1) >= 0).all(axis=1)
+        & (tri.min(axis=1)[:, 0] <= width - 1)
+        & (tri.min(axis=1)[:, 1] <= height - 1)
+    )
     n = np.where(inside_img, nx * ny, 0)
     total = int(n.sum())
     depth = np.full(height * width, np.inf)

@@ -67,17 +67,30 @@ def accuracy(instances, size=(160, 128)) -> list[dict]:
         cov, ref_cov = r.face_id >= 0, ref_face >= 0
         both = cov & ref_cov
         rel = np.abs(r.depth[both] - ref_depth[both]) / ref_depth[both]
-        rows.append({"model": model.name, "pixels": int(ref_cov.sum()),
-                     "coverage_mismatch": float(np.mean(cov != ref_cov)),
-                     "depth_ok_fraction": float(np.mean(rel <= 1e-4)),
-                     "face_id_agree": float(np.mean(r.face_id[both] == ref_face[both]))})
+        rows.append(
+            {
+                "model": model.name,
+                "pixels": int(ref_cov.sum()),
+                "coverage_mismatch": float(np.mean(cov != ref_cov)),
+                "depth_ok_fraction": float(np.mean(rel <= 1e-4)),
+                "face_id_agree": float(np.mean(r.face_id[both] == ref_face[both])),
+            }
+        )
     return rows
 
 
 def main(argv: list[str]) -> dict:
-    opts = parse_kv(argv, {"models_dir": str(SHARED_DIR / "apollocar3d" / "car_models_json"),
-                           "poses_dir": str(SHARED_DIR / "apollocar3d" / "car_poses"),
-                           "repeat": 15, "out": "", "accuracy": True, "threads": 1})
+    opts = parse_kv(
+        argv,
+        {
+            "models_dir": str(SHARED_DIR / "apollocar3d" / "car_models_json"),
+            "poses_dir": str(SHARED_DIR / "apollocar3d" / "car_poses"),
+            "repeat": 15,
+            "out": "",
+            "accuracy": True,
+            "threads": 1,
+        },
+    )
     import numba
 
     numba.set_num_threads(max(1, min(opts["threads"], numba.config.NUMBA_NUM_THREADS)))
@@ -85,8 +98,7 @@ def main(argv: list[str]) -> dict:
     # Speed on the nearest real car at its own real pose (the largest on screen: the costly case).
     model, pose = min(instances, key=lambda mp: mp[1][5])
     X = cam.model_to_camera(model.vertices, pose)
-    result: dict = {"model": model.name, "faces": int(len(model.faces)), "pose": [float(x) for x in pose],
-                    "speed": {}}
+    result: dict = {"model": model.name, "faces": int(len(model.faces)), "pose": [float(x) for x in pose], "speed": {}}
     rows = []
     full = cam.APOLLO_IMAGE_SIZE
     for label, size in (("full", full), ("half", (full[0] // 2, full[1] // 2))):
@@ -104,20 +116,45 @@ def main(argv: list[str]) -> dict:
         reused = time_ms(into_buffer, opts["repeat"])
         np_ms = time_ms(lambda: numpy_zbuffer(X, model.faces, K, H, W), max(3, opts["repeat"] // 3))
         covered = int((buf.face_id >= 0).sum())
-        entry = {"width": W, "height": H, "covered_pixels": covered,
-                 "numba_ms": median(fresh), "numba_reused_buffer_ms": median(reused), "numpy_ms": median(np_ms),
-                 "speedup_vs_numpy": median(np_ms) / median(fresh)}
+        entry = {
+            "width": W,
+            "height": H,
+            "covered_pixels": covered,
+            "numba_ms": median(fresh),
+            "numba_reused_buffer_ms": median(reused),
+            "numpy_ms": median(np_ms),
+            "speedup_vs_numpy": median(np_ms) / median(fresh),
+        }
         result["speed"][label] = entry
-        rows.append([label, f"{W}x{H}", covered, entry["numba_ms"], entry["numba_reused_buffer_ms"],
-                     entry["numpy_ms"], entry["speedup_vs_numpy"]])
+        rows.append(
+            [
+                label,
+                f"{W}x{H}",
+                covered,
+                entry["numba_ms"],
+                entry["numba_reused_buffer_ms"],
+                entry["numpy_ms"],
+                entry["speedup_vs_numpy"],
+            ]
+        )
     print(f"rasterise {model.name} ({len(model.faces)} faces) at a real pose, median of {opts['repeat']}")
     print_table(["res", "size", "covered px", "numba ms", "numba reused-buf ms", "numpy ms", "x numpy"], rows)
     if opts["accuracy"]:
         acc = accuracy(instances)
         result["accuracy"] = acc
         print("\naccuracy vs brute-force ray casting (160x128, focused on the car)")
-        print_table(["model", "covered px", "coverage mismatch", "depth ok (1e-4 rel)", "same face"],
-                    [[a["model"], a["pixels"], f"{a['coverage_mismatch']:.5f}", f"{a['depth_ok_fraction']:.5f}",
-                      f"{a['face_id_agree']:.4f}"] for a in acc])
+        print_table(
+            ["model", "covered px", "coverage mismatch", "depth ok (1e-4 rel)", "same face"],
+            [
+                [
+                    a["model"],
+                    a["pixels"],
+                    f"{a['coverage_mismatch']:.5f}",
+                    f"{a['depth_ok_fraction']:.5f}",
+                    f"{a['face_id_agree']:.4f}",
+                ]
+                for a in acc
+            ],
+        )
     write_json(result, "raster", opts["out"] or None)
     return result

@@ -9,8 +9,15 @@ from __future__ import annotations
 import numpy as np
 
 
-def raycast(vertices_cam: np.ndarray, faces: np.ndarray, K: np.ndarray, height: int, width: int,
-            near: float = 0.05, chunk: int = 256) -> tuple[np.ndarray, np.ndarray]:
+def raycast(
+    vertices_cam: np.ndarray,
+    faces: np.ndarray,
+    K: np.ndarray,
+    height: int,
+    width: int,
+    near: float = 0.05,
+    chunk: int = 256,
+) -> tuple[np.ndarray, np.ndarray]:
     """(depth (H, W) float64 camera z, inf where empty; face_id (H, W) int64, -1 where empty)."""
     cols, rows = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
     pix = np.stack([cols.ravel(), rows.ravel(), np.ones(cols.size)], axis=1)
@@ -19,7 +26,7 @@ def raycast(vertices_cam: np.ndarray, faces: np.ndarray, K: np.ndarray, height: 
     best_f = np.full(d.shape[0], -1, dtype=np.int64)
     tri = vertices_cam[faces]  # (F, 3, 3)
     for s in range(0, len(tri), chunk):
-        v0, v1, v2 = tri[s:s + chunk, 0], tri[s:s + chunk, 1], tri[s:s + chunk, 2]
+        v0, v1, v2 = tri[s : s + chunk, 0], tri[s : s + chunk, 1], tri[s : s + chunk, 2]
         e1, e2 = v1 - v0, v2 - v0  # (C, 3)
         p = np.cross(d[:, None, :], e2[None])  # (N, C, 3)
         det = np.einsum("ncx,cx->nc", p, e1)

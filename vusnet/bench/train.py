@@ -36,8 +36,9 @@ def plain_maskrcnn(backbone: str, min_size: int, max_size: int) -> nn.Module:
     from torchvision.models.detection.backbone_utils import resnet_fpn_backbone
 
     if backbone == "resnet50":
-        return maskrcnn_resnet50_fpn(weights=None, weights_backbone=None, num_classes=3, min_size=min_size,
-                                     max_size=max_size)
+        return maskrcnn_resnet50_fpn(
+            weights=None, weights_backbone=None, num_classes=3, min_size=min_size, max_size=max_size
+        )
     fpn = resnet_fpn_backbone(backbone_name=backbone, weights=None, norm_layer=nn.BatchNorm2d, trainable_layers=5)
     return MaskRCNN(fpn, num_classes=3, min_size=min_size, max_size=max_size)
 
@@ -93,8 +94,20 @@ def augment_ms_per_image(size: tuple[int, int], files: int) -> tuple[float | Non
 
 
 def main(argv: list[str]) -> dict:
-    args = parse_kv(argv, {"backbone": "resnet50", "width": 512, "batch": 2, "steps": 5, "warmup": 1,
-                           "augment": True, "augment_files": 4, "device": "cpu", "out": ""})
+    args = parse_kv(
+        argv,
+        {
+            "backbone": "resnet50",
+            "width": 512,
+            "batch": 2,
+            "steps": 5,
+            "warmup": 1,
+            "augment": True,
+            "augment_files": 4,
+            "device": "cpu",
+            "out": "",
+        },
+    )
     from vusnet.models import VUSMaskRCNN
     from vusnet.models.toy import toy_batch
 
@@ -103,16 +116,22 @@ def main(argv: list[str]) -> dict:
     device = torch.device(args["device"])
     images, targets = toy_batch(args["batch"], height, width, seed=0)
     # The person (label 3) is dropped for both networks: the plain one would learn it otherwise.
-    targets = [{k: (v[t["labels"] < 3] if k in ("boxes", "labels", "masks", "part_masks", "states") else v)
-                for k, v in t.items()} for t in targets]
+    targets = [
+        {
+            k: (v[t["labels"] < 3] if k in ("boxes", "labels", "masks", "part_masks", "states") else v)
+            for k, v in t.items()
+        }
+        for t in targets
+    ]
     images = [im.to(device) for im in images]
     targets = [{k: (v.to(device) if isinstance(v, torch.Tensor) else v) for k, v in t.items()} for t in targets]
 
     torch.manual_seed(0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # random initialisation is the point here
-        vus = VUSMaskRCNN(backbone=args["backbone"], backbones="two_frozen", fusion="concat",
-                          min_size=height, max_size=width).to(device)
+        vus = VUSMaskRCNN(
+            backbone=args["backbone"], backbones="two_frozen", fusion="concat", min_size=height, max_size=width
+        ).to(device)
     plain = plain_maskrcnn(args["backbone"], height, width).to(device)
     step_vus, step_plain = _step_fn(vus, images, targets), _step_fn(plain, images, targets)
     t_vus, t_plain = [], []
@@ -125,8 +144,9 @@ def main(argv: list[str]) -> dict:
             for lst, t in pair:
                 lst.append(t)
     ratios = [a / b for a, b in zip(t_vus, t_plain)]
-    aug, note = (None, "augment=false") if not args["augment"] else augment_ms_per_image((width, height),
-                                                                                          args["augment_files"])
+    aug, note = (
+        (None, "augment=false") if not args["augment"] else augment_ms_per_image((width, height), args["augment_files"])
+    )
     result = {
         "step_ratio": median(ratios),
         "train_ms_per_image": median(t_vus) / args["batch"],
@@ -134,20 +154,39 @@ def main(argv: list[str]) -> dict:
         "augment_ms_per_image": aug,
         "augment_note": note,
         "step_ms": {"vus_two_frozen": t_vus, "plain_single_trainable": t_plain},
-        "trainable_params": {"vus_two_frozen": sum(p.numel() for p in vus.parameters() if p.requires_grad),
-                             "plain_single_trainable": sum(p.numel() for p in plain.parameters() if p.requires_grad)},
-        "config": {**{k: v for k, v in args.items() if k != "out"}, "height": height,
-                   "torch_threads": torch.get_num_threads(), "machine": platform.processor() or platform.machine(),
-                   "device_name": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"},
+        "trainable_params": {
+            "vus_two_frozen": sum(p.numel() for p in vus.parameters() if p.requires_grad),
+            "plain_single_trainable": sum(p.numel() for p in plain.parameters() if p.requires_grad),
+        },
+        "config": {
+            **{k: v for k, v in args.items() if k != "out"},
+            "height": height,
+            "torch_threads": torch.get_num_threads(),
+            "machine": platform.processor() or platform.machine(),
+            "device_name": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
+        },
     }
-    print(f"train step, {args['batch']} images {width}x{height}, backbone {args['backbone']}, device {device}, "
-          f"{args['steps']} paired steps after {args['warmup']} warm-up")
-    print_table(["network", "median ms/step", "ms/image", "trainable params"], [
-        ["VUS two frozen backbones (concat, all heads)", median(t_vus), result["train_ms_per_image"],
-         result["trainable_params"]["vus_two_frozen"]],
-        ["plain Mask R-CNN, one trainable backbone", median(t_plain), result["plain_train_ms_per_image"],
-         result["trainable_params"]["plain_single_trainable"]],
-    ])
+    print(
+        f"train step, {args['batch']} images {width}x{height}, backbone {args['backbone']}, device {device}, "
+        f"{args['steps']} paired steps after {args['warmup']} warm-up"
+    )
+    print_table(
+        ["network", "median ms/step", "ms/image", "trainable params"],
+        [
+            [
+                "VUS two frozen backbones (concat, all heads)",
+                median(t_vus),
+                result["train_ms_per_image"],
+                result["trainable_params"]["vus_two_frozen"],
+            ],
+            [
+                "plain Mask R-CNN, one trainable backbone",
+                median(t_plain),
+                result["plain_train_ms_per_image"],
+                result["trainable_params"]["plain_single_trainable"],
+            ],
+        ],
+    )
     print(f"step_ratio (median of paired t_VUS / t_plain): {result['step_ratio']:.3f}")
     aug_txt = "null" if aug is None else f"{aug:.1f}"
     print(f"augment_ms_per_image: {aug_txt} ({note})")

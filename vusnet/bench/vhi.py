@@ -29,8 +29,11 @@ from vusnet.paths import PROJECT_ROOT, SHARED_DIR
 FIXTURE = PROJECT_ROOT / "tests" / "fixtures" / "human_parts_xiandai-suonata.json"
 MODEL = "xiandai-suonata"
 #: Real poses from ../shared/apollocar3d/car_poses (file, index): cars to the camera's right/left at 11-15 m.
-POSES = (("180116_053953097_Camera_5.json", 9), ("180116_053947113_Camera_5.json", 43),
-         ("180116_053949115_Camera_5.json", 2))
+POSES = (
+    ("180116_053953097_Camera_5.json", 9),
+    ("180116_053947113_Camera_5.json", 43),
+    ("180116_053949115_Camera_5.json", 2),
+)
 
 
 def load_scene_car(name: str = MODEL):
@@ -53,8 +56,17 @@ def real_pose(file: str, car_id: int) -> np.ndarray:
     raise SystemExit(f"{file}: no car_id {car_id}")
 
 
-def render_scene(model, parts, part: str, angle: float, pose: np.ndarray, K: np.ndarray, size: tuple[int, int],
-                 env: EnvMap, rng: np.random.Generator):
+def render_scene(
+    model,
+    parts,
+    part: str,
+    angle: float,
+    pose: np.ndarray,
+    K: np.ndarray,
+    size: tuple[int, int],
+    env: EnvMap,
+    rng: np.random.Generator,
+):
     """A stand-in for a VUS-edited image: ground gradient + the posed car with ``part`` opened.
 
     Returns ``image (H, W, 3) uint8, depth (H, W) float32, car_mask (H, W) bool``.
@@ -74,6 +86,7 @@ def render_scene(model, parts, part: str, angle: float, pose: np.ndarray, K: np.
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     ys, xs = np.nonzero(m)
     from augment.camera import pixel_rays
+
     rays = pixel_rays(np.column_stack([xs, ys]).astype(np.float64), K)
     view = -rays / np.linalg.norm(rays, axis=1, keepdims=True)
     is_part = np.isin(r.face_id[m], parts.parts[part].faces)
@@ -109,14 +122,16 @@ def main(argv: list[str]) -> dict:
         image, depth, car_mask = render_scene(model, parts, part, angle, pose, K, (W, H), env, rng)
         car = VehicleInScene(model.name, model.vertices, model.faces, R, t, parts, annotation_id=1)
         cfg = HumanConfig()
-        add_human(image, depth, K, car, part, angle, env, np.random.default_rng(999), cfg, car_mask=car_mask,
-                  body=body)  # warm-up: numba, collider build
+        add_human(
+            image, depth, K, car, part, angle, env, np.random.default_rng(999), cfg, car_mask=car_mask, body=body
+        )  # warm-up: numba, collider build
         for i in range(opts["repeat"]):
             img_i, depth_i = image.copy(), depth.copy()
             t0 = time.perf_counter()
             try:
-                res = add_human(img_i, depth_i, K, car, part, angle, env, rng, cfg, car_mask=car_mask, body=body,
-                                inplace=True)
+                res = add_human(
+                    img_i, depth_i, K, car, part, angle, env, rng, cfg, car_mask=car_mask, body=body, inplace=True
+                )
             except PlacementError:  # counted, and its time goes into the failures' figure
                 failures.append((time.perf_counter() - t0) * 1e3)
                 continue
@@ -129,14 +144,21 @@ def main(argv: list[str]) -> dict:
                 previews.append((image, res))
     stages = {k: median(v) for k, v in per_stage.items()}
     rows = [[k, v] for k, v in stages.items()] + [["total (ms per human)", median(totals)]]
-    print(f"VHI synthesis at {W}x{H}, {len(totals)} humans, {len(failures)} placements failed "
-          f"(median {median(failures) if failures else 0:.0f} ms each); placement tries: median "
-          f"{median(tries):.0f}, max {max(tries)}")
+    print(
+        f"VHI synthesis at {W}x{H}, {len(totals)} humans, {len(failures)} placements failed "
+        f"(median {median(failures) if failures else 0:.0f} ms each); placement tries: median "
+        f"{median(tries):.0f}, max {max(tries)}"
+    )
     print_table(["stage", "median ms"], rows)
-    result = {"image_size": [W, H], "humans": len(totals), "ms_per_human": {"median": median(totals),
-              "min": float(min(totals)), "max": float(max(totals))}, "stages_ms_median": stages,
-              "placement_failures": len(failures), "placement_tries_median": median(tries),
-              "paper_s_per_human": 3.6}
+    result = {
+        "image_size": [W, H],
+        "humans": len(totals),
+        "ms_per_human": {"median": median(totals), "min": float(min(totals)), "max": float(max(totals))},
+        "stages_ms_median": stages,
+        "placement_failures": len(failures),
+        "placement_tries_median": median(tries),
+        "paper_s_per_human": 3.6,
+    }
     write_json(result, "vhi", opts["out"] or None)
     if opts["preview"]:
         write_preview(previews, Path(opts["preview"]))
@@ -158,8 +180,9 @@ def write_preview(previews, path: Path) -> None:
         cv2.rectangle(ann, (x - x0, y - y0), (x - x0 + w, y - y0 + h), (255, 0, 255), 1)
         for kx, ky, kv in res.keypoints:
             if kv > 0:
-                cv2.circle(ann, (int(round(kx - x0)), int(round(ky - y0))), 2,
-                           (0, 255, 0) if kv == 2 else (255, 160, 0), -1)
+                cv2.circle(
+                    ann, (int(round(kx - x0)), int(round(ky - y0))), 2, (0, 255, 0) if kv == 2 else (255, 160, 0), -1
+                )
         pair = np.concatenate([clean, ann], axis=1)
         tiles.append(cv2.resize(pair, (800, int(800 * pair.shape[0] / pair.shape[1]))))
     hmax = max(t.shape[0] for t in tiles)

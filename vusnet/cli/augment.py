@@ -26,8 +26,27 @@ ORANGE = np.array([255, 140, 0], np.float32)
 BLUE = np.array([30, 110, 255], np.float32)
 GREEN = np.array([40, 220, 80], np.float32)
 #: COCO-17 skeleton (keypoint index pairs) drawn over people.
-COCO_SKELETON = ((15, 13), (13, 11), (16, 14), (14, 12), (11, 12), (5, 11), (6, 12), (5, 6), (5, 7), (6, 8),
-                 (7, 9), (8, 10), (1, 2), (0, 1), (0, 2), (1, 3), (2, 4), (3, 5), (4, 6))
+COCO_SKELETON = (
+    (15, 13),
+    (13, 11),
+    (16, 14),
+    (14, 12),
+    (11, 12),
+    (5, 11),
+    (6, 12),
+    (5, 6),
+    (5, 7),
+    (6, 8),
+    (7, 9),
+    (8, 10),
+    (1, 2),
+    (0, 1),
+    (0, 2),
+    (1, 3),
+    (2, 4),
+    (3, 5),
+    (4, 6),
+)
 
 
 def draw_people(out: np.ndarray, people) -> np.ndarray:
@@ -42,8 +61,14 @@ def draw_people(out: np.ndarray, people) -> np.ndarray:
         kp = p.keypoints
         for a, b in COCO_SKELETON:
             if kp[a, 2] > 0 and kp[b, 2] > 0:
-                cv2.line(out, (int(round(kp[a, 0])), int(round(kp[a, 1]))), (int(round(kp[b, 0])), int(round(kp[b, 1]))),
-                         (255, 255, 255), 1, cv2.LINE_AA)
+                cv2.line(
+                    out,
+                    (int(round(kp[a, 0])), int(round(kp[a, 1]))),
+                    (int(round(kp[b, 0])), int(round(kp[b, 1]))),
+                    (255, 255, 255),
+                    1,
+                    cv2.LINE_AA,
+                )
         for kx, ky, kv in kp:
             if kv > 0:
                 cv2.circle(out, (int(round(kx)), int(round(ky))), 2, (40, 220, 80) if kv == 2 else (255, 140, 0), -1)
@@ -84,13 +109,16 @@ def _zoom_box(labels, shape, margin=0.35, people=()):
     boxes = [lab.bbox for lab in labels if lab.category == 2] + [p.bbox for p in people]
     if not boxes:
         return 0, 0, shape[1], shape[0]
-    x0 = min(b[0] for b in boxes); y0 = min(b[1] for b in boxes)
-    x1 = max(b[0] + b[2] for b in boxes); y1 = max(b[1] + b[3] for b in boxes)
+    x0 = min(b[0] for b in boxes)
+    y0 = min(b[1] for b in boxes)
+    x1 = max(b[0] + b[2] for b in boxes)
+    y1 = max(b[1] + b[3] for b in boxes)
     w, h = x1 - x0, y1 - y0
     side = max(w, h * 1.6) * (1 + 2 * margin) + 40  # keep a wide aspect, room for the state text
     cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
     bw, bh = side, side / 1.6
-    X0 = int(np.clip(cx - bw / 2, 0, max(0, shape[1] - bw))); Y0 = int(np.clip(cy - bh / 2, 0, max(0, shape[0] - bh)))
+    X0 = int(np.clip(cx - bw / 2, 0, max(0, shape[1] - bw)))
+    Y0 = int(np.clip(cy - bh / 2, 0, max(0, shape[0] - bh)))
     return X0, Y0, int(min(shape[1], X0 + bw)), int(min(shape[0], Y0 + bh))
 
 
@@ -119,8 +147,9 @@ def preview(cfg: DictConfig) -> Path:
         if len(rows) >= int(p.num):
             break
         scene = build_scene(models, poses[k], size)
-        res = edit_scene(scene, np.random.default_rng([int(cfg.seed), int(k)]), config,
-                         edits=[] if config is None else None)
+        res = edit_scene(
+            scene, np.random.default_rng([int(cfg.seed), int(k)]), config, edits=[] if config is None else None
+        )
         if config is not None and (not res.edits or (config.p_human > 0 and not res.people)):
             continue  # show edits, and with people asked for (augment=vus_vhi) scenes that got people
         cells = [scene.image, res.image, draw_labels(res.image, res.labels, res.people)]
@@ -129,14 +158,20 @@ def preview(cfg: DictConfig) -> Path:
             cells = [c[y0:y1, x0:x1] for c in cells]
         cw = int(p.cell_width)
         ch = int(round(cells[0].shape[0] * cw / cells[0].shape[1]))
-        cells = [cv2.resize(x, (cw, ch), interpolation=cv2.INTER_AREA if x.shape[1] > cw else cv2.INTER_LINEAR)
-                 for x in cells]
+        cells = [
+            cv2.resize(x, (cw, ch), interpolation=cv2.INTER_AREA if x.shape[1] > cw else cv2.INTER_LINEAR)
+            for x in cells
+        ]
         sep = np.full((ch, 6, 3), 255, np.uint8)
         row = np.concatenate([cells[0], sep, cells[1], sep, cells[2]], axis=1)
         rows.append(row)
-        log.info("scene %d: edits %s, people %s, stats %s", k,
-                 [(e.car_index, [m.part for m in e.motions], e.light_items) for e in res.edits],
-                 [(q.car_index, q.part, q.label) for q in res.people], dict(res.stats))
+        log.info(
+            "scene %d: edits %s, people %s, stats %s",
+            k,
+            [(e.car_index, [m.part for m in e.motions], e.light_items) for e in res.edits],
+            [(q.car_index, q.part, q.label) for q in res.people],
+            dict(res.stats),
+        )
     if not rows:
         raise SystemExit("no scene had an editable car (see the sampler's skip reasons in the log)")
     width = max(r.shape[1] for r in rows)

@@ -27,27 +27,51 @@ from pathlib import Path
 
 import yaml
 
-_MAP_COLUMNS = [("Detection", "test/bbox_map"), ("Instance Seg.", "test/segm_map"), ("Part Seg.", "test/part_map"),
-                ("State Desc.", "test/state_match")]
+_MAP_COLUMNS = [
+    ("Detection", "test/bbox_map"),
+    ("Instance Seg.", "test/segm_map"),
+    ("Part Seg.", "test/part_map"),
+    ("State Desc.", "test/state_match"),
+]
 TABLES = {
     "comparison": [("2D Det. (IoU)", "test/bbox_max_iou"), ("Ins. Seg. (IoU)", "test/segm_max_iou")],
     "ablation": _MAP_COLUMNS,
-    "structure": [("Detection (mAP)", "test/bbox_map"), ("Ins. Seg. (mAP)", "test/segm_map"),
-                  ("Part Seg. (mAP)", "test/part_map"), ("State Description", "test/state_match")],
-    "envmap": [("2D Detection (mAP)", "test/bbox_map"), ("Ins. Seg. (mAP)", "test/segm_map"),
-               ("Part Seg. (mAP)", "test/part_map"), ("State Description", "test/state_match")],
+    "structure": [
+        ("Detection (mAP)", "test/bbox_map"),
+        ("Ins. Seg. (mAP)", "test/segm_map"),
+        ("Part Seg. (mAP)", "test/part_map"),
+        ("State Description", "test/state_match"),
+    ],
+    "envmap": [
+        ("2D Detection (mAP)", "test/bbox_map"),
+        ("Ins. Seg. (mAP)", "test/segm_map"),
+        ("Part Seg. (mAP)", "test/part_map"),
+        ("State Description", "test/state_match"),
+    ],
     "size": _MAP_COLUMNS,
 }
 #: Tables the paper prints with tasks as rows and runs as columns.
 TRANSPOSED = {"structure", "envmap"}
 #: The first header cell of each table.
-FIRST_HEADER = {"comparison": "Methods", "ablation": "Fine-Grained Vehicle Perception", "structure": "Tasks",
-                "envmap": "Tasks", "size": "Training data"}
+FIRST_HEADER = {
+    "comparison": "Methods",
+    "ablation": "Fine-Grained Vehicle Perception",
+    "structure": "Tasks",
+    "envmap": "Tasks",
+    "size": "Training data",
+}
 #: ``paper.row`` order within each table (the paper's row order).
 ROW_ORDER = {
-    "comparison": ["Mask-RCNN + Existing Data", "Mask-RCNN + Editing Data", "Mask-RCNN + Our Data",
-                   "Mask-RCNN + Rendering Data", "Our Network + Existing Data", "Our Network + Editing Data",
-                   "Our Network + Rendering Data", "Our Network + Our Data"],
+    "comparison": [
+        "Mask-RCNN + Existing Data",
+        "Mask-RCNN + Editing Data",
+        "Mask-RCNN + Our Data",
+        "Mask-RCNN + Rendering Data",
+        "Our Network + Existing Data",
+        "Our Network + Editing Data",
+        "Our Network + Rendering Data",
+        "Our Network + Our Data",
+    ],
     "ablation": ["VUS Data", "VUS Data + VUS Network", "VUS Data + VHI Data + VUS Network"],
     "structure": ["S. B. Retrained", "S. B. Frozen", "T. B. Frozen"],
     "envmap": ["w/o Env. Map", "with Env. Map"],
@@ -95,9 +119,14 @@ def find_runs(paths: list[str]) -> list[Run]:
     for p in map(Path, paths):
         if not p.exists():
             raise SystemExit(f"{p}: no such run or sweep folder")
-        candidates = [p] if (p / ".hydra").is_dir() else sorted(
-            (d for d in p.iterdir() if (d / ".hydra").is_dir()),
-            key=lambda d: (not d.name.isdigit(), int(d.name) if d.name.isdigit() else 0, d.name))
+        candidates = (
+            [p]
+            if (p / ".hydra").is_dir()
+            else sorted(
+                (d for d in p.iterdir() if (d / ".hydra").is_dir()),
+                key=lambda d: (not d.name.isdigit(), int(d.name) if d.name.isdigit() else 0, d.name),
+            )
+        )
         if not candidates:
             raise SystemExit(f"{p}: neither a run folder (with .hydra/) nor a sweep folder of runs")
         for d in candidates:
@@ -181,7 +210,7 @@ def _cell(v) -> str:
 def train_size(run: Run) -> int | None:
     """The number of training source images a run used (``data.train.source.max_images`` or the world's)."""
     data = run.config.get("data", {}) or {}
-    src = ((data.get("train") or {}).get("source") or {})
+    src = (data.get("train") or {}).get("source") or {}
     if src.get("max_images"):
         return int(src["max_images"])
     world = data.get("world") or {}
@@ -220,8 +249,9 @@ def plot(runs: list[Run], columns, table: str, path: Path) -> None:
 
     fig, ax = plt.subplots(figsize=(max(6, 1.2 * len(runs) + 3), 4))
     if table == "size":
-        sized = sorted(((train_size(r), r) for r in runs if r.metrics is not None and train_size(r)),
-                       key=lambda t: t[0])
+        sized = sorted(
+            ((train_size(r), r) for r in runs if r.metrics is not None and train_size(r)), key=lambda t: t[0]
+        )
         for label, key in columns:
             pts = [(n, r.metrics.get(key)) for n, r in sized if r.metrics.get(key) is not None]
             if pts:
@@ -237,14 +267,23 @@ def plot(runs: list[Run], columns, table: str, path: Path) -> None:
                     xs.append(i + j * width)
                     ys.append(v)
                 elif r.metrics is not None:
-                    ax.text(i + j * width, 0, "missing", rotation=90, ha="center", va="bottom", fontsize=7,
-                            color="gray")
+                    ax.text(
+                        i + j * width, 0, "missing", rotation=90, ha="center", va="bottom", fontsize=7, color="gray"
+                    )
             bars = ax.bar(xs, ys, width=width, label=label)
             ax.bar_label(bars, fmt="%.3f", fontsize=7, padding=1)  # a true 0 reads as 0.000, not as no bar
         for i, r in enumerate(runs):
             if r.metrics is None:
-                ax.text(i + width * (len(columns) - 1) / 2, 0.02, r.state, rotation=90, ha="center", va="bottom",
-                        fontsize=9, color="firebrick")
+                ax.text(
+                    i + width * (len(columns) - 1) / 2,
+                    0.02,
+                    r.state,
+                    rotation=90,
+                    ha="center",
+                    va="bottom",
+                    fontsize=9,
+                    color="firebrick",
+                )
         ax.set_xticks([i + width * (len(columns) - 1) / 2 for i in range(len(runs))])
         ax.set_xticklabels([r.name for r in runs], rotation=20, ha="right", fontsize=8)
         ax.set_xlim(-0.6, len(runs) - 0.4 + width * (len(columns) - 1))

@@ -55,8 +55,10 @@ def annotate(argv: list[str]) -> int:
             note = f"  override {ov.name}"
         save_parts(ann, out / f"{model.name}.json")
         kind = "tailgate" if info["tailgate"] else "trunk lid"
-        print(f"{model.name:28s} {dt:5.2f} s  {len(ann.parts):2d} parts ({kind}, "
-              f"{'4' if info['four_doors'] else '2'} doors){note}")
+        print(
+            f"{model.name:28s} {dt:5.2f} s  {len(ann.parts):2d} parts ({kind}, "
+            f"{'4' if info['four_doors'] else '2'} doors){note}"
+        )
     return 0
 
 
@@ -78,7 +80,7 @@ def show(argv: list[str]) -> int:
         items.append((model.name if ann else f"{model.name} (no parts)", model.vertices, model.faces, ann))
     out = Path(a["out"])
     out.parent.mkdir(parents=True, exist_ok=True)
-    chunks = [items[i:i + a["per_sheet"]] for i in range(0, len(items), a["per_sheet"])]
+    chunks = [items[i : i + a["per_sheet"]] for i in range(0, len(items), a["per_sheet"])]
     for k, chunk in enumerate(chunks):
         path = out if len(chunks) == 1 else out.with_name(f"{out.stem}_{k:03d}{out.suffix}")
         if not cv2.imwrite(str(path), render_sheet(chunk, a["size"])):
@@ -112,9 +114,11 @@ def check(argv: list[str]) -> int:
         hinge = max(fig["hinge_on_boundary"].values(), default=0.0)
         out = min((v["free_edge_out_m"] for v in fig["opens_outward"].values()), default=float("nan"))
         pen = max((v["penetration"] for v in fig["opens_outward"].values()), default=0.0)
-        line = (f"{model.name:28s} {'ok  ' if r.ok else 'FAIL'}  parts {fig['present']['parts']:2d}  "
-                f"shared {fig['disjoint']['shared_faces']}  mirror min-matched {mirror:.2f} max|area-1| {ratio:.2f}  "
-                f"hinge<= {hinge * 100:.1f} cm  open45 min-out {out:+.2f} m max-pen {pen:.1%}")
+        line = (
+            f"{model.name:28s} {'ok  ' if r.ok else 'FAIL'}  parts {fig['present']['parts']:2d}  "
+            f"shared {fig['disjoint']['shared_faces']}  mirror min-matched {mirror:.2f} max|area-1| {ratio:.2f}  "
+            f"hinge<= {hinge * 100:.1f} cm  open45 min-out {out:+.2f} m max-pen {pen:.1%}"
+        )
         if a["timing"]:
             t0 = time.perf_counter()
             annotate_mesh(model.vertices, model.faces, model.name, model.car_type)

@@ -41,8 +41,12 @@ def prediction_json(pred: dict, score_thresh: float) -> list[dict]:
         score = float(pred["scores"][i])
         if score < score_thresh:
             continue
-        d = {"box_xyxy": [round(float(v), 2) for v in pred["boxes"][i]], "label": int(pred["labels"][i]),
-             "category": names.get(int(pred["labels"][i]), str(int(pred["labels"][i]))), "score": round(score, 4)}
+        d = {
+            "box_xyxy": [round(float(v), 2) for v in pred["boxes"][i]],
+            "label": int(pred["labels"][i]),
+            "category": names.get(int(pred["labels"][i]), str(int(pred["labels"][i]))),
+            "score": round(score, 4),
+        }
         if "states" in pred:
             d["states"] = {name: round(float(p), 4) for name, p in zip(STATE_ITEMS, pred["states"][i])}
         if "masks" in pred:
@@ -76,8 +80,12 @@ def predict(cfg: DictConfig) -> list[Path]:
             pred = {k: v.cpu() for k, v in model([tensor.to(cfg.device)])[0].items()}
         overlay = draw_prediction(tensor, pred, cfg.score_thresh)
         cv2.imwrite(str(out_dir / f"{path.stem}.png"), cv2.cvtColor(overlay, cv2.COLOR_RGB2BGR))
-        doc = {"image": str(path), "width": image.shape[1], "height": image.shape[0],
-               "instances": prediction_json(pred, cfg.score_thresh)}
+        doc = {
+            "image": str(path),
+            "width": image.shape[1],
+            "height": image.shape[0],
+            "instances": prediction_json(pred, cfg.score_thresh),
+        }
         (out_dir / f"{path.stem}.json").write_text(json.dumps(doc))
         written.append(out_dir / f"{path.stem}.png")
         print(f"{path.name}: {len(doc['instances'])} instances >= {cfg.score_thresh}")

@@ -72,21 +72,30 @@ def render_pose_file(pose_path: Path, models: dict[int, object], by_type: dict[s
     img = shade_depth(raster, normals)
     for uv, text in labels:
         if np.all(np.isfinite(uv)) and 0 <= uv[0] < W and 0 <= uv[1] < H:
-            cv2.putText(img, text, (int(uv[0]) - 30, int(uv[1])), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1,
-                        cv2.LINE_AA)
+            cv2.putText(
+                img, text, (int(uv[0]) - 30, int(uv[1])), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA
+            )
     cv2.putText(img, pose_path.stem, (8, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
     return img
 
 
 def main(argv: list[str] | None = None) -> Path:
-    opts = parse_kv(list(sys.argv[1:] if argv is None else argv), {
-        "models_dir": str(SHARED_DIR / "apollocar3d" / "car_models_json"),
-        "poses_dir": str(SHARED_DIR / "apollocar3d" / "car_poses"),
-        "out": str(OUTPUTS_DIR / "poses_preview.png"), "num": 6, "width": 846})
+    opts = parse_kv(
+        list(sys.argv[1:] if argv is None else argv),
+        {
+            "models_dir": str(SHARED_DIR / "apollocar3d" / "car_models_json"),
+            "poses_dir": str(SHARED_DIR / "apollocar3d" / "car_poses"),
+            "out": str(OUTPUTS_DIR / "poses_preview.png"),
+            "num": 6,
+            "width": 846,
+        },
+    )
     models_dir, poses_dir = Path(opts["models_dir"]), Path(opts["poses_dir"])
     if not models_dir.is_dir() or not poses_dir.is_dir():
-        raise SystemExit(f"need ApolloCar3D car models and car_poses: {models_dir} / {poses_dir} not found "
-                         "(pass models_dir=... poses_dir=...)")
+        raise SystemExit(
+            f"need ApolloCar3D car models and car_poses: {models_dir} / {poses_dir} not found "
+            "(pass models_dir=... poses_dir=...)"
+        )
     name_to_id = {name: i for i, (name, _) in APOLLO_CAR_MODELS.items()}
     models, by_type = {}, {}
     for p in sorted(models_dir.glob("*.json")):
@@ -98,7 +107,7 @@ def main(argv: list[str] | None = None) -> Path:
     tiles = [render_pose_file(p, models, by_type, size) for p in files]
     while len(tiles) % 2:
         tiles.append(np.full_like(tiles[0], 128))
-    sheet = np.concatenate([np.concatenate(tiles[i:i + 2], axis=1) for i in range(0, len(tiles), 2)], axis=0)
+    sheet = np.concatenate([np.concatenate(tiles[i : i + 2], axis=1) for i in range(0, len(tiles), 2)], axis=0)
     out = Path(opts["out"])
     out.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(out), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))

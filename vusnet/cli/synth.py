@@ -44,8 +44,10 @@ def run(cfg: DictConfig) -> str:
     t0 = time.perf_counter()
     root = build_world(out, progress=progress, **vars(settings))
     dt = time.perf_counter() - t0
-    print(f"synthetic world: {settings.num_images} train/val + {settings.num_test_images} test images at "
-          f"{settings.resolution[0]}x{settings.resolution[1]} in {dt:.1f} s -> {root}")
+    print(
+        f"synthetic world: {settings.num_images} train/val + {settings.num_test_images} test images at "
+        f"{settings.resolution[0]}x{settings.resolution[1]} in {dt:.1f} s -> {root}"
+    )
     if want_preview and settings.num_test_images > 0:
         print(f"preview: {preview_sheet(root, root / 'preview.png', num=n_preview)}")
     return str(root)

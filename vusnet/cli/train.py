@@ -44,14 +44,22 @@ OmegaConf.register_new_resolver("scaled", lambda n, f: max(1, int(round(float(n)
 
 
 #: Metrics printed at the end of a run (all of them are in metrics.json).
-HEADLINE_METRICS = ("bbox_map", "segm_map", "part_map", "state_match", "bbox_max_iou", "segm_max_iou",
-                    "bbox_map_car_uncommon", "segm_map_car_uncommon")
+HEADLINE_METRICS = (
+    "bbox_map",
+    "segm_map",
+    "part_map",
+    "state_match",
+    "bbox_max_iou",
+    "segm_max_iou",
+    "bbox_map_car_uncommon",
+    "segm_map_car_uncommon",
+)
 
 
 #: Per-run status file (``running`` | ``completed`` | ``failed`` | ``interrupted``), read by vusnet-compare.
 STATUS_FILE = "status.json"
 #: Environment variables passed to processes this one starts (DDP ranks) or that it was started by.
-ENV_JOB_ARGV = "VUSNET_JOB_ARGV"            # the Hydra command line of this job, for DDP ranks of a sweep job
+ENV_JOB_ARGV = "VUSNET_JOB_ARGV"  # the Hydra command line of this job, for DDP ranks of a sweep job
 ENV_RESUMED_OVERRIDES = "VUSNET_RESUMED_OVERRIDES"  # the overrides of the run being resumed
 
 
@@ -95,8 +103,17 @@ def _export_job_argv(output_dir: Path) -> None:
     if not _in_multirun():
         return
     hc = HydraConfig.get()
-    skip = ("hydra.run.", "hydra.sweep.", "hydra.mode", "hydra.job.num", "hydra.job.id", "hydra/launcher",
-            "hydra/sweeper", "hydra.launcher.", "hydra.sweeper.")
+    skip = (
+        "hydra.run.",
+        "hydra.sweep.",
+        "hydra.mode",
+        "hydra.job.num",
+        "hydra.job.id",
+        "hydra/launcher",
+        "hydra/sweeper",
+        "hydra.launcher.",
+        "hydra.sweeper.",
+    )
     argv = [a for a in sys.argv[1:] if a.startswith(("--config-path", "--config-name", "--config-dir", "-cp", "-cn"))]
     argv += list(hc.overrides.task) + [o for o in hc.overrides.hydra if not o.startswith(skip)]
     argv.append(f"hydra.run.dir={output_dir}")
@@ -150,9 +167,15 @@ def train(cfg: DictConfig) -> dict[str, float]:
             OmegaConf.set_struct(cfg, False)
             cfg.logger.tensorboard.purge_step = step
             OmegaConf.set_struct(cfg, True)
-    write_status(output_dir, "running", pid=os.getpid(), host=socket.gethostname(),
-                 started=time.strftime("%Y-%m-%d %H:%M:%S"), resumed_from=str(ckpt_path) if ckpt_path else None,
-                 resumed_at_step=step if ckpt_path else None)
+    write_status(
+        output_dir,
+        "running",
+        pid=os.getpid(),
+        host=socket.gethostname(),
+        started=time.strftime("%Y-%m-%d %H:%M:%S"),
+        resumed_from=str(ckpt_path) if ckpt_path else None,
+        resumed_at_step=step if ckpt_path else None,
+    )
     _export_job_argv(output_dir)
 
     log.info("data: %s", cfg.data.get("_target_"))
@@ -266,8 +289,10 @@ class SweepSummary(Callback):
 
     def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
         sweep_dir = Path(config.hydra.sweep.dir)
-        jobs = sorted((d for d in sweep_dir.iterdir() if (d / ".hydra").is_dir()),
-                      key=lambda d: (not d.name.isdigit(), int(d.name) if d.name.isdigit() else 0, d.name))
+        jobs = sorted(
+            (d for d in sweep_dir.iterdir() if (d / ".hydra").is_dir()),
+            key=lambda d: (not d.name.isdigit(), int(d.name) if d.name.isdigit() else 0, d.name),
+        )
         failed = []
         print(f"\nsweep {sweep_dir}: {len(jobs)} jobs")
         for d in jobs:
@@ -281,8 +306,10 @@ class SweepSummary(Callback):
                 failed.append(d)
         print(f"compare: vusnet-compare {sweep_dir}")
         if failed:
-            print(f"{len(failed)} of {len(jobs)} jobs did not complete: see status.json and train.log in "
-                  + ", ".join(str(d) for d in failed))
+            print(
+                f"{len(failed)} of {len(jobs)} jobs did not complete: see status.json and train.log in "
+                + ", ".join(str(d) for d in failed)
+            )
             sys.exit(1)
 
 
@@ -308,9 +335,14 @@ def resume_argv(argv: list[str]) -> list[str]:
     original = run_dir / ".hydra" / "overrides.yaml"
     original = OmegaConf.to_container(OmegaConf.load(original)) if original.is_file() else []
     os.environ[ENV_RESUMED_OVERRIDES] = json.dumps([o for o in original if not o.startswith("++ckpt_path=")])
-    return [f"--config-path={run_dir / '.hydra'}", "--config-name=config",
-            f"hydra.run.dir={run_dir}", f"hydra.searchpath=[file://{CONF_DIR}]",
-            f"++ckpt_path={last}", *rest]
+    return [
+        f"--config-path={run_dir / '.hydra'}",
+        "--config-name=config",
+        f"hydra.run.dir={run_dir}",
+        f"hydra.searchpath=[file://{CONF_DIR}]",
+        f"++ckpt_path={last}",
+        *rest,
+    ]
 
 
 def ddp_rank_argv(argv: list[str]) -> list[str]:

@@ -32,8 +32,11 @@ def rng_states() -> dict:
     import random
 
     name, keys, pos, has_gauss, gauss = np.random.get_state()
-    states = {"torch": torch.get_rng_state(), "python": list(random.getstate()),
-              "numpy": [name, torch.from_numpy(keys.astype(np.int64)), int(pos), int(has_gauss), float(gauss)]}
+    states = {
+        "torch": torch.get_rng_state(),
+        "python": list(random.getstate()),
+        "numpy": [name, torch.from_numpy(keys.astype(np.int64)), int(pos), int(has_gauss), float(gauss)],
+    }
     if torch.cuda.is_available() and torch.cuda.is_initialized():
         states["cuda"] = torch.cuda.get_rng_state_all()
     return states
@@ -178,8 +181,9 @@ class VUSLitModule(L.LightningModule):
         for k, v in losses.items():
             self.log(f"train/{k}", v.detach(), on_step=True, on_epoch=True, batch_size=bs)
         self.log("train/loss", loss.detach(), on_step=True, on_epoch=True, prog_bar=True, batch_size=bs)
-        self.log("train/lr", self.trainer.optimizers[0].param_groups[0]["lr"], on_step=True, on_epoch=False,
-                 batch_size=bs)
+        self.log(
+            "train/lr", self.trainer.optimizers[0].param_groups[0]["lr"], on_step=True, on_epoch=False, batch_size=bs
+        )
         every = self.hparams.train_image_every_n_steps
         if self.hparams.train_images and every and self.global_step % every == 0 and self._tensorboard():
             n = self.hparams.train_images
@@ -207,8 +211,9 @@ class VUSLitModule(L.LightningModule):
         images, targets = self.unpack(batch)
         preds = self.model(images)
         preds_cpu = [{k: v.detach().cpu() for k, v in p.items()} for p in preds]
-        targets_cpu = [{k: (v.detach().cpu() if isinstance(v, torch.Tensor) else v) for k, v in t.items()}
-                       for t in targets]
+        targets_cpu = [
+            {k: (v.detach().cpu() if isinstance(v, torch.Tensor) else v) for k, v in t.items()} for t in targets
+        ]
         evaluator.update(preds_cpu, targets_cpu)
         if stage == "val" and batch_idx == 0 and self.hparams.val_images and not self.trainer.sanity_checking:
             n = self.hparams.val_images
@@ -259,8 +264,9 @@ class VUSLitModule(L.LightningModule):
     def configure_gradient_clipping(self, optimizer, gradient_clip_val=None, gradient_clip_algorithm=None):
         if gradient_clip_val is None and self.hparams.get("grad_clip_norm"):
             gradient_clip_val, gradient_clip_algorithm = float(self.hparams.grad_clip_norm), "norm"
-        self.clip_gradients(optimizer, gradient_clip_val=gradient_clip_val,
-                            gradient_clip_algorithm=gradient_clip_algorithm)
+        self.clip_gradients(
+            optimizer, gradient_clip_val=gradient_clip_val, gradient_clip_algorithm=gradient_clip_algorithm
+        )
 
     def configure_optimizers(self):
         hp = self.hparams

@@ -15,8 +15,20 @@ import numpy as np
 BACKENDS = ("pycocotools", "faster_coco_eval")
 
 #: Names of COCOeval's 12 summary numbers (``stats``), as flat-key suffixes.
-STAT_NAMES = ("map", "map_50", "map_75", "map_small", "map_medium", "map_large",
-              "mar_1", "mar_10", "mar_100", "mar_small", "mar_medium", "mar_large")
+STAT_NAMES = (
+    "map",
+    "map_50",
+    "map_75",
+    "map_small",
+    "map_medium",
+    "map_large",
+    "mar_1",
+    "mar_10",
+    "mar_100",
+    "mar_small",
+    "mar_medium",
+    "mar_large",
+)
 
 
 def _classes(backend: str):

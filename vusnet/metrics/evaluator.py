@@ -129,9 +129,23 @@ class VUSEvaluator:
 
     def state_dict(self) -> dict:
         """Everything ``update`` accumulated (picklable; merge with :meth:`merge` across processes)."""
-        return {k: getattr(self, k) for k in ("images", "gt", "dt_bbox", "dt_segm", "gt_part", "dt_part", "max_iou",
-                                              "state_counts", "state_matched", "state_total", "has_states",
-                                              "has_parts")}
+        return {
+            k: getattr(self, k)
+            for k in (
+                "images",
+                "gt",
+                "dt_bbox",
+                "dt_segm",
+                "gt_part",
+                "dt_part",
+                "max_iou",
+                "state_counts",
+                "state_matched",
+                "state_total",
+                "has_states",
+                "has_parts",
+            )
+        }
 
     def merge(self, other: dict) -> None:
         """Append another evaluator's :meth:`state_dict` (image and annotation ids are renumbered to stay unique)."""
@@ -184,13 +198,28 @@ class VUSEvaluator:
         g_masks_all = _np(target["masks"]).astype(np.uint8)
         hw = tuple(g_masks_all.shape[-2:])
         g_masks = g_masks_all[keep]
-        self.images.append({"id": image_id, "height": int(hw[0]), "width": int(hw[1]),
-                            "source_image_id": int(_np(target.get("image_id", -1)))})
+        self.images.append(
+            {
+                "id": image_id,
+                "height": int(hw[0]),
+                "width": int(hw[1]),
+                "source_image_id": int(_np(target.get("image_id", -1))),
+            }
+        )
         g_rles = encode_masks(g_masks)
         g_areas = g_masks.reshape(len(g_masks), -1).sum(1) if len(g_masks) else np.zeros(0)
         for box, lab, rle, area in zip(g_boxes, g_labels, g_rles, g_areas):
-            self.gt.append({"id": len(self.gt) + 1, "image_id": image_id, "category_id": int(lab),
-                            "bbox": box.tolist(), "area": float(area), "iscrowd": 0, "segmentation": rle})
+            self.gt.append(
+                {
+                    "id": len(self.gt) + 1,
+                    "image_id": image_id,
+                    "category_id": int(lab),
+                    "bbox": box.tolist(),
+                    "area": float(area),
+                    "iscrowd": 0,
+                    "segmentation": rle,
+                }
+            )
         uncommon = g_labels == CATEGORY_CAR_UNCOMMON
 
         p_labels = _np(pred["labels"]).astype(np.int64)
@@ -216,28 +245,48 @@ class VUSEvaluator:
                 if area == 0:
                     continue
                 rle = encode_masks(g_parts[j][None])[0]
-                self.gt_part.append({"id": len(self.gt_part) + 1, "image_id": image_id, "category_id": 1,
-                                     "bbox": mask_utils.toBbox(rle).tolist(), "area": float(area), "iscrowd": 0,
-                                     "segmentation": rle})
+                self.gt_part.append(
+                    {
+                        "id": len(self.gt_part) + 1,
+                        "image_id": image_id,
+                        "category_id": 1,
+                        "bbox": mask_utils.toBbox(rle).tolist(),
+                        "area": float(area),
+                        "iscrowd": 0,
+                        "segmentation": rle,
+                    }
+                )
         if "part_masks" in pred:
             p_parts = self._masks(pred["part_masks"], hw)[p_keep]
             for i in np.where(p_labels == CATEGORY_CAR_UNCOMMON)[0]:
-                self.dt_part.append({"image_id": image_id, "category_id": 1, "score": float(p_scores[i]),
-                                     "segmentation": encode_masks(p_parts[i][None])[0]})
+                self.dt_part.append(
+                    {
+                        "image_id": image_id,
+                        "category_id": 1,
+                        "score": float(p_scores[i]),
+                        "segmentation": encode_masks(p_parts[i][None])[0],
+                    }
+                )
 
         # Max IoU and state matching over confident, class-agnostic predictions.
         conf = p_scores >= self.score_thresh
         crowd = [0] * len(g_boxes)
-        box_iou = (mask_utils.iou(p_boxes[conf], g_boxes, crowd) if conf.any() and len(g_boxes)
-                   else np.zeros((int(conf.sum()), len(g_boxes))))
+        box_iou = (
+            mask_utils.iou(p_boxes[conf], g_boxes, crowd)
+            if conf.any() and len(g_boxes)
+            else np.zeros((int(conf.sum()), len(g_boxes)))
+        )
         box_iou = np.asarray(box_iou, dtype=np.float64).reshape(int(conf.sum()), len(g_boxes))
         best_box = box_iou.max(0) if len(box_iou) else np.zeros(len(g_boxes))
         self.max_iou["bbox"] += best_box[uncommon].tolist()
         self.max_iou["bbox_all"] += best_box.tolist()
         if p_masks is not None:
             conf_rles = [r for r, c in zip(p_rles, conf) if c]
-            seg_iou = (np.asarray(mask_utils.iou(conf_rles, g_rles, crowd), dtype=np.float64).reshape(len(conf_rles), -1)
-                       if conf_rles and g_rles else np.zeros((len(conf_rles), len(g_boxes))))
+            seg_iou = (
+                np.asarray(mask_utils.iou(conf_rles, g_rles, crowd), dtype=np.float64).reshape(len(conf_rles), -1)
+                if conf_rles and g_rles
+                else np.zeros((len(conf_rles), len(g_boxes)))
+            )
             best_seg = seg_iou.max(0) if len(seg_iou) else np.zeros(len(g_boxes))
             self.max_iou["segm"] += best_seg[uncommon].tolist()
             self.max_iou["segm_all"] += best_seg.tolist()

@@ -75,8 +75,13 @@ def load_matching(module: nn.Module, sd: dict[str, Tensor], what: str) -> tuple[
         raise ValueError(f"{what}: no tensor matched the network (first keys: {list(sd)[:5]})")
     module.load_state_dict({k: sd[k] for k in loaded}, strict=False)
     missing = [k for k in own if k not in set(loaded) and not k.endswith("num_batches_tracked")]
-    log.info("%s: loaded %d tensors, skipped %d (shape/key mismatch), %d network tensors untouched",
-             what, len(loaded), len(skipped), len(missing))
+    log.info(
+        "%s: loaded %d tensors, skipped %d (shape/key mismatch), %d network tensors untouched",
+        what,
+        len(loaded),
+        len(skipped),
+        len(missing),
+    )
     if skipped:
         log.info("%s: skipped e.g. %s", what, skipped[:8])
     return loaded, skipped

@@ -26,6 +26,14 @@ def toy_batch(n_images: int = 2, height: int = 96, width: int = 128, seed: int =
         x0, y0, x1, y1 = boxes[1].long().tolist()
         parts[1, y0:y1, x0 : (x0 + x1) // 2] = 1
         states = torch.eye(3, 12)
-        targets.append({"boxes": boxes.clone(), "labels": torch.tensor([1, 2, 3]), "masks": masks,
-                        "part_masks": parts, "states": states, "image_id": i})
+        targets.append(
+            {
+                "boxes": boxes.clone(),
+                "labels": torch.tensor([1, 2, 3]),
+                "masks": masks,
+                "part_masks": parts,
+                "states": states,
+                "image_id": i,
+            }
+        )
     return images, targets

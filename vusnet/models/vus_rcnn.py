@@ -30,8 +30,15 @@ from vusnet.models.transform import VUSTransform
 log = logging.getLogger(__name__)
 
 #: Loss names in the order of the paper's equation.
-LOSS_NAMES = ("loss_objectness", "loss_rpn_box_reg", "loss_classifier", "loss_box_reg", "loss_mask",
-              "loss_state", "loss_part")
+LOSS_NAMES = (
+    "loss_objectness",
+    "loss_rpn_box_reg",
+    "loss_classifier",
+    "loss_box_reg",
+    "loss_mask",
+    "loss_state",
+    "loss_part",
+)
 
 
 class VUSMaskRCNN(GeneralizedRCNN):
@@ -185,12 +192,16 @@ class VUSMaskRCNN(GeneralizedRCNN):
             load_matching(self.backbone.main, sd, f"main_weights={main_weights}")
         if aux_weights:
             if not self.has_aux:
-                raise ValueError("model.aux_weights given but model.backbones is single_*: there is no auxiliary backbone")
+                raise ValueError(
+                    "model.aux_weights given but model.backbones is single_*: there is no auxiliary backbone"
+                )
             sd = backbone_state(load_state_dict_file(aux_weights), aux_source)
             load_matching(self.backbone.aux, sd, f"aux_weights={aux_weights}")
         if not (weights or main_weights or aux_weights):
-            msg = ("VUSMaskRCNN: no weights, main_weights or aux_weights file given; the network is randomly "
-                   "initialised (frozen random backbones give weak features: pre-train or pass local weights)")
+            msg = (
+                "VUSMaskRCNN: no weights, main_weights or aux_weights file given; the network is randomly "
+                "initialised (frozen random backbones give weak features: pre-train or pass local weights)"
+            )
             log.warning(msg)
             warnings.warn(msg, stacklevel=3)
 
@@ -210,8 +221,17 @@ class VUSMaskRCNN(GeneralizedRCNN):
                 lab = t["labels"]
                 keep &= sum((lab == c for c in self.keep_labels), start=lab.new_zeros(lab.shape, dtype=bool))
             n = len(boxes)
-            t = {k: (v[keep] if isinstance(v, Tensor) and v.dim() > 0 and len(v) == n and k in
-                     ("boxes", "labels", "masks", "part_masks", "states") else v) for k, v in t.items()}
+            t = {
+                k: (
+                    v[keep]
+                    if isinstance(v, Tensor)
+                    and v.dim() > 0
+                    and len(v) == n
+                    and k in ("boxes", "labels", "masks", "part_masks", "states")
+                    else v
+                )
+                for k, v in t.items()
+            }
             out.append(t)
         return out
 
