@@ -45,7 +45,7 @@ class Raster:
     mesh_id: np.ndarray
 
     @classmethod
-    def empty(cls, height: int, width: int) -> "Raster":
+    def empty(cls, height: int, width: int) -> Raster:
         return cls(
             depth=np.full((height, width), np.inf, dtype=np.float32),
             face_id=np.full((height, width), -1, dtype=np.int32),

@@ -146,7 +146,7 @@ class EnvMap:
     @classmethod
     def from_latlong(
         cls, image: np.ndarray, sun_direction=None, sun_irradiance=None, blur_sigma_deg: float = 20.0
-    ) -> "EnvMap":
+    ) -> EnvMap:
         """From a lat-long array (uint8 sRGB or float linear). Without ``sun_direction`` the sun is the
         brightest pixel's direction and ``sun_irradiance`` defaults to 2x the map's mean radiance."""
         img = np.asarray(image)
@@ -170,7 +170,7 @@ class EnvMap:
         ground=(0.25, 0.24, 0.22),
         sun_irradiance=(2.6, 2.45, 2.2),
         jitter: float = 0.15,
-    ) -> "EnvMap":
+    ) -> EnvMap:
         """A procedural clear sky: zenith-to-horizon gradient above, a flat ground colour below, a glow
         around the sun. ``rng`` jitters the colours by up to ``jitter`` (relative), deterministically."""
         zen, hor, gnd = (np.asarray(c, dtype=np.float64) for c in (zenith, horizon, ground))

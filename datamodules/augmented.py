@@ -101,7 +101,7 @@ class ApolloSceneSource:
         # The tree's K belongs to its native image size: follow the stored image, then the training size.
         K = scale_intrinsics(s.K, s.K_size, (W, H)) if tuple(s.K_size) != (W, H) else s.K
         ignore = self.tree.load_ignore_mask(s)
-        if self.size is not None and (W, H) != self.size:
+        if self.size is not None and self.size != (W, H):
             K = scale_intrinsics(K, (W, H), self.size)
             image = cv2.resize(image, self.size, interpolation=cv2.INTER_AREA)
             if ignore is not None:

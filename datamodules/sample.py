@@ -100,5 +100,5 @@ def to_tensors(sample: Sample, keep_categories: tuple[int, ...] | None = None, m
 
 def collate(batch):
     """List of (image, target) -> (list of images, list of targets): detection batches keep sizes apart."""
-    images, targets = zip(*batch)
+    images, targets = zip(*batch, strict=True)
     return list(images), list(targets)

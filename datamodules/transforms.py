@@ -30,7 +30,7 @@ def _resize_mask(mask: np.ndarray | None, size: tuple[int, int]) -> np.ndarray |
 def resize(sample: Sample, size: tuple[int, int]) -> Sample:
     """Resize to ``size = (width, height)``; masks by nearest neighbour, boxes recomputed from masks."""
     H, W = sample.image.shape[:2]
-    if (W, H) == tuple(size):
+    if tuple(size) == (W, H):
         return sample
     sx, sy = size[0] / W, size[1] / H
     image = cv2.resize(sample.image, size, interpolation=cv2.INTER_AREA if sx < 1 else cv2.INTER_LINEAR)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from augment.camera import scale_intrinsics, APOLLO_CAMERA_5, APOLLO_IMAGE_SIZE
+from augment.camera import APOLLO_CAMERA_5, APOLLO_IMAGE_SIZE, scale_intrinsics
 from augment.edit.scene import Scene, SceneCar
 from augment.parts import Hinge, Part, PartAnnotation
 

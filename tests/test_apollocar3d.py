@@ -1,4 +1,3 @@
-import io
 import json
 import pickle
 
@@ -10,6 +9,7 @@ from datamodules.apollocar3d import (
     ApolloCar3DTree,
     ApolloDataError,
     CarModel,
+    CarPose,
     KagglePKUTree,
     load_car_model,
     load_car_poses,
@@ -17,7 +17,6 @@ from datamodules.apollocar3d import (
     read_keypoints,
     save_car_model,
     save_car_poses,
-    CarPose,
 )
 from tests.conftest import write_json
 

@@ -36,11 +36,11 @@ def _batches(cache, workers: int, seed: int = 0, epoch: int = 0) -> list:
 
 
 def _same(a, b) -> bool:
-    for (ia, ta), (ib, tb) in zip(a, b):
-        for x, y in zip(ia, ib):
+    for (ia, ta), (ib, tb) in zip(a, b, strict=True):
+        for x, y in zip(ia, ib, strict=True):
             if not torch.equal(x, y):
                 return False
-        for x, y in zip(ta, tb):
+        for x, y in zip(ta, tb, strict=True):
             for k in ("boxes", "labels", "masks", "part_masks", "states"):
                 if not torch.equal(x[k], y[k]):
                     return False

@@ -56,7 +56,7 @@ def test_eq1_then_projection_returns_the_pixel(scene):
         model_data(scene.cars[0]).faces[scene.cars[0].parts.parts["door_fl"].faces]
     ]
     lo, hi = door.reshape(-1, 3).min(0) - 1e-3, door.reshape(-1, 3).max(0) + 1e-3
-    assert np.all((P >= lo) & (P <= hi))
+    assert np.all((lo <= P) & (hi >= P))
 
 
 def test_knn_fill_weights_match_eqs_3_4():
@@ -112,7 +112,7 @@ def test_same_seed_same_edit(scene):
     b = edit_scene(scene, np.random.default_rng(7), cfg)
     assert a.edits == b.edits and a.edits
     np.testing.assert_array_equal(a.image, b.image)
-    for la, lb in zip(a.labels, b.labels):
+    for la, lb in zip(a.labels, b.labels, strict=True):
         np.testing.assert_array_equal(la.mask, lb.mask)
         np.testing.assert_array_equal(la.part_mask, lb.part_mask)
         np.testing.assert_array_equal(la.states, lb.states)

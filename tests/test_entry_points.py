@@ -60,7 +60,7 @@ def checkpoint(tmp_path_factory) -> Path:
     torch.manual_seed(0)
     with pytest.warns(UserWarning, match="randomly initialised"):
         lit = VUSLitModule(model=MODEL, warmup_iters=0, train_image_every_n_steps=0, val_images=0)
-    loader = torch.utils.data.DataLoader(_Toy(), batch_size=1, collate_fn=lambda b: tuple(zip(*b)))
+    loader = torch.utils.data.DataLoader(_Toy(), batch_size=1, collate_fn=lambda b: tuple(zip(*b, strict=True)))
     trainer = L.Trainer(
         max_steps=2,
         accelerator="cpu",

@@ -50,7 +50,8 @@ def test_skinning_matches_anny(body):
     import roma
     import torch
 
-    from augment.human.asset import _ANNY_TO_BODY as A, _import_anny
+    from augment.human.asset import _ANNY_TO_BODY as A
+    from augment.human.asset import _import_anny
 
     anny = _import_anny()
     m = anny.Anny()
@@ -158,7 +159,7 @@ def test_texture_regions(body):
 
     t1, d1 = sample_texture(body, np.random.default_rng(0), 128)
     t2, _ = sample_texture(body, np.random.default_rng(0), 128)
-    assert t1.shape == (128, 128, 3) and np.array_equal(t1, t2) and 0 <= t1.min() and t1.max() <= 1
+    assert t1.shape == (128, 128, 3) and np.array_equal(t1, t2) and t1.min() >= 0 and t1.max() <= 1
     import cv2
 
     region = cv2.resize(body.uv_region, (128, 128), interpolation=cv2.INTER_NEAREST)

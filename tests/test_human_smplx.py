@@ -279,7 +279,7 @@ def test_top_k_keeps_the_largest_weights(fake, tmp_path):
 
 def test_motion_frames_and_smpl_import_pose_the_smplx_body(body):
     from augment.human.body import rotvec_to_matrix
-    from augment.human.motion import Keyframe, frame_rotations, sample_motion, smpl_to_rotations, SMPL_TO_BODY
+    from augment.human.motion import SMPL_TO_BODY, Keyframe, frame_rotations, sample_motion, smpl_to_rotations
 
     rng = np.random.default_rng(1)
     for name in ("get_in", "get_out", "place_luggage", "repair_engine"):

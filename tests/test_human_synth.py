@@ -371,14 +371,14 @@ def test_edit_with_people_is_deterministic(vhi_dataset):
     a, b = vhi_dataset.sample(1, 0), vhi_dataset.sample(1, 0)
     assert np.array_equal(a.image, b.image)
     assert [x.category_id for x in a.instances] == [x.category_id for x in b.instances]
-    assert all(np.array_equal(x.mask, y.mask) for x, y in zip(a.instances, b.instances))
+    assert all(np.array_equal(x.mask, y.mask) for x, y in zip(a.instances, b.instances, strict=True))
 
 
 def test_vus_vhi_config_composes():
     from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
 
     from augment.edit import EditConfig
-    from omegaconf import OmegaConf
     from vusnet.paths import CONF_DIR
 
     with initialize_config_dir(str(CONF_DIR), version_base="1.3"):

@@ -103,9 +103,9 @@ def _pycocotools_reference(preds, targets, iou_type):
     from pycocotools import mask as mu
 
     images, anns, dets = [], [], []
-    for i, (p, t) in enumerate(zip(preds, targets)):
+    for i, (p, t) in enumerate(zip(preds, targets, strict=True)):
         images.append({"id": i + 1, "height": H, "width": W})
-        for b, lab, m in zip(t["boxes"].tolist(), t["labels"].tolist(), t["masks"].numpy()):
+        for b, lab, m in zip(t["boxes"].tolist(), t["labels"].tolist(), t["masks"].numpy(), strict=True):
             if lab not in (1, 2):
                 continue
             rle = mu.encode(np.asfortranarray(m))
@@ -120,7 +120,9 @@ def _pycocotools_reference(preds, targets, iou_type):
                     "segmentation": rle,
                 }
             )
-        for b, lab, s, m in zip(p["boxes"].tolist(), p["labels"].tolist(), p["scores"].tolist(), p["masks"].numpy()):
+        for b, lab, s, m in zip(
+            p["boxes"].tolist(), p["labels"].tolist(), p["scores"].tolist(), p["masks"].numpy(), strict=True
+        ):
             d = {"image_id": i + 1, "category_id": lab, "score": s}
             if iou_type == "bbox":
                 d["bbox"] = [b[0], b[1], b[2] - b[0], b[3] - b[1]]
@@ -167,7 +169,7 @@ def test_backends_agree(seed):
             or [torch.zeros(0, H, W, dtype=torch.uint8)]
         ).reshape(-1, H, W)
 
-    for p, t in zip(preds, targets):
+    for p, t in zip(preds, targets, strict=True):
         t["part_masks"] = left_halves(t["boxes"])
         p["part_masks"] = left_halves(p["boxes"])[:, None].float()
     results = {}

@@ -47,8 +47,8 @@ def test_configs_compose(name):
 
 def _loader(n_batches: int):
     images, targets = toy_batch(2 * n_batches)
-    data = list(zip(images, targets))
-    return torch.utils.data.DataLoader(data, batch_size=2, collate_fn=lambda b: tuple(zip(*b)))
+    data = list(zip(images, targets, strict=True))
+    return torch.utils.data.DataLoader(data, batch_size=2, collate_fn=lambda b: tuple(zip(*b, strict=True)))
 
 
 @pytest.mark.slow

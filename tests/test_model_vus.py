@@ -67,13 +67,13 @@ def test_forward_backward_every_head(kw):
     model.eval()
     with torch.no_grad():
         out = model([images[0], images[1][:, :80, :100]])
-    for r, (h, w) in zip(out, [(H, W), (80, 100)]):
+    for r, (h, w) in zip(out, [(H, W), (80, 100)], strict=True):
         n = len(r["boxes"])
         assert r["masks"].shape == (n, 1, h, w) and r["part_masks"].shape == (n, 1, h, w)
         assert r["states"].shape == (n, 12) and r["scores"].shape == (n,) and r["labels"].shape == (n,)
         if n:
-            assert 0 <= float(r["states"].min()) and float(r["states"].max()) <= 1
-            assert 0 <= float(r["part_masks"].min()) and float(r["part_masks"].max()) <= 1
+            assert float(r["states"].min()) >= 0 and float(r["states"].max()) <= 1
+            assert float(r["part_masks"].min()) >= 0 and float(r["part_masks"].max()) <= 1
 
 
 @pytest.mark.parametrize("norm", ["frozen_bn", "bn"])
@@ -124,7 +124,7 @@ def test_state_targets_follow_proposals(monkeypatch):
     rois = seen["rois"]
     assert sum(len(r) for r in rois) == len(seen["gt_states"]) > 4
     row = 0
-    for r, t in zip(rois, targets):
+    for r, t in zip(rois, targets, strict=True):
         gt_boxes = t["boxes"][:2] * scale  # the person (label 3) is not learnt
         iou = box_iou(r, gt_boxes)
         j = iou.argmax(1)

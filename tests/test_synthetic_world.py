@@ -135,8 +135,8 @@ def test_labels_agree_with_pixels(world):
 
 
 def test_pycocotools_loads_vus_test(world):
-    from pycocotools.coco import COCO
     from pycocotools import mask as mask_utils
+    from pycocotools.coco import COCO
 
     coco = COCO(str(world / "vus_test.json"))
     assert sorted(coco.getCatIds()) == [1, 2, 3]

@@ -37,7 +37,7 @@ def to_uint8_rgb(image) -> np.ndarray:
 def state_text(states, thresh: float = 0.5, items: Sequence[str] = STATE_ITEMS) -> str:
     """Names of the state items at or above ``thresh``, e.g. ``"trunk_lifted, taillight_stop"``."""
     s = _np(states).reshape(-1)
-    return ", ".join(name for name, v in zip(items, s) if v >= thresh)
+    return ", ".join(name for name, v in zip(items, s, strict=True) if v >= thresh)
 
 
 def _blend(img: np.ndarray, mask: np.ndarray, colour, alpha: float) -> None:
@@ -86,7 +86,7 @@ def draw_instances(
     scores = None if scores is None else _np(scores).reshape(-1)
     h = img.shape[0]
     font_scale = max(0.35, h / 900)
-    for i, (box, lab) in enumerate(zip(boxes, labels)):
+    for i, (box, lab) in enumerate(zip(boxes, labels, strict=True)):
         colour = COLOURS.get(int(lab), (200, 200, 200))
         if masks is not None and i < len(masks):
             _blend(img, masks[i], colour, alpha)

@@ -117,7 +117,7 @@ def find_landmarks(points: np.ndarray, bin_size: float = 0.05) -> Landmarks:
         rear_glass_base, deck_height = float(centres[i_rr]), float(h[i_rr])
     # Belt line: the sides run near full width up to the belt, then the glass leans inward.
     # (Door section only, clear of the mirrors ahead of the front doors.)
-    between = points[(F < front_axle - radius - 0.4) & (F > rear_axle + radius + 0.2)]
+    between = points[(front_axle - radius - 0.4 > F) & (rear_axle + radius + 0.2 < F)]
     ub = np.arange(radius, height, 0.025)
     width = np.array(
         [

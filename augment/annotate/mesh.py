@@ -136,7 +136,7 @@ class SilhouetteHull:
     hi: list[np.ndarray]
 
     @classmethod
-    def build(cls, points: np.ndarray, cell: float = 0.02, pad: float = 0.04) -> "SilhouetteHull":
+    def build(cls, points: np.ndarray, cell: float = 0.02, pad: float = 0.04) -> SilhouetteHull:
         """From dense surface samples ``points`` (N, 3) of the mesh (see :func:`sample_surface`)."""
         origin = points.min(0) - pad
         shape = tuple(int(s) for s in np.ceil((points.max(0) + pad - origin) / cell).astype(int) + 1)

@@ -150,7 +150,7 @@ def mirror_partner(centroid: np.ndarray, area: np.ndarray, tol: float = MIRROR_T
     return np.where(ok, j, -1).astype(np.int64)
 
 
-def symmetrize(regions: "Regions", partner: np.ndarray) -> None:
+def symmetrize(regions: Regions, partner: np.ndarray) -> None:
     """Make the candidate masks mirror symmetric where the mesh is (in place): a face joins a part when
     its mirror face joins the part's mirror (left <-> right) or, for centre parts, the part itself.
     Random sampling and view placement are not symmetric; the car is."""
@@ -312,10 +312,10 @@ def part_regions(mv: MeshView, car_type: str = "") -> Regions:
     def door_box(P: np.ndarray) -> np.ndarray:
         F, U = P[:, 0], P[:, 2]
         return (
-            (F < door_front)
-            & (F > door_rear)
-            & (U > r + 0.03)
-            & (U < lm.height - 0.04)
+            (door_front > F)
+            & (door_rear < F)
+            & (r + 0.03 < U)
+            & (lm.height - 0.04 > U)
             & (np.hypot(F - lm.front_axle, U - r) > arch)
             & (np.hypot(F - lm.rear_axle, U - r) > arch)
         )

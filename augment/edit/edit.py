@@ -31,11 +31,11 @@ from augment.edit.composite import composite_layer
 from augment.edit.invisible import estimate_env_map, fill_interior, interior_patch, material_for, shade_reverse_side
 from augment.edit.labels import CarLabel, build_labels
 from augment.edit.lights import lamp_colours, light_lamp
-from augment.shading import EnvMap
 from augment.edit.movable import render_opened, warp_forward_knn, warp_inverse
 from augment.edit.sampler import CarEdit, CarStats, EditConfig, plan_edits
 from augment.edit.scene import PART_INDEX, RasterPool, Scene, model_data, posed_vertices, projected_crop, render_scene
 from augment.raster import DEFAULT_NEAR, Raster, rasterize
+from augment.shading import EnvMap
 from augment.vocab import PART_NAMES, PART_OPEN_STATE
 
 STAGES = ("render", "warp", "fill", "invisible", "lights", "human", "labels")

@@ -17,9 +17,8 @@ the revealed interior and compositing are other modules' work.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import time
+from dataclasses import dataclass
 
 import cv2
 import numba

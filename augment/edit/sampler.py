@@ -110,7 +110,7 @@ class EditConfig:
             raise ValueError(f"EditConfig.max_parts: expected >= 1, got {self.max_parts}")
 
     @classmethod
-    def from_dict(cls, d: dict) -> "EditConfig":
+    def from_dict(cls, d: dict) -> EditConfig:
         known = set(cls.__dataclass_fields__)
         extra = sorted(set(d) - known)
         if extra:
@@ -203,7 +203,7 @@ def plan_edits(
             min_lamp_pixels=config.min_lamp_pixels * a,
         )
     eligible = []
-    for i, (car, st) in enumerate(zip(scene.cars, stats)):
+    for i, (car, st) in enumerate(zip(scene.cars, stats, strict=True)):
         if car.parts is None or not car.parts.parts:
             reasons["no_parts"] += 1
         elif st.behind_camera:

@@ -109,7 +109,7 @@ class PosedBody:
     rest_heads: np.ndarray
     keypoints: np.ndarray
 
-    def transformed(self, R: np.ndarray, t: np.ndarray) -> "PosedBody":
+    def transformed(self, R: np.ndarray, t: np.ndarray) -> PosedBody:
         """The same body under the rigid map ``x -> R x + t`` (e.g. body frame -> car or camera frame)."""
         R = np.asarray(R, dtype=np.float64)
         t = np.asarray(t, dtype=np.float64)

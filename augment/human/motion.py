@@ -80,7 +80,7 @@ class Motion:
         ks = self.keyframes
         if t <= ks[0].t:
             return replace(ks[0], t=t)
-        for a, b in zip(ks[:-1], ks[1:]):
+        for a, b in zip(ks[:-1], ks[1:], strict=True):
             if t <= b.t:
                 s = (t - a.t) / max(b.t - a.t, 1e-9)
                 s = s * s * (3 - 2 * s)

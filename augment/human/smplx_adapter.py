@@ -387,7 +387,7 @@ def smplx_asset_is_current(out: str | Path, model_path: str | Path, components: 
 
 def _sparse_rows(dense: np.ndarray, path: Path, names: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     rows = [np.nonzero(np.abs(r) > 1e-7)[0] for r in dense]
-    for name, r, w in zip(names, rows, dense):
+    for name, r, w in zip(names, rows, dense, strict=True):
         if len(r) == 0 or abs(w[r].sum()) < 1e-6:
             raise SMPLXModelError(f"{path}: 'J_regressor' row of keypoint {name!r} is empty")
     ptr = np.concatenate([[0], np.cumsum([len(r) for r in rows])]).astype(np.int32)

@@ -90,8 +90,8 @@ class HumanResult:
     timings: dict[str, float]
 
 
-_SOLIDS: "OrderedDict[tuple, CarSolid]" = OrderedDict()
-_COLLIDERS: "OrderedDict[tuple, CarCollider]" = OrderedDict()
+_SOLIDS: OrderedDict[tuple, CarSolid] = OrderedDict()
+_COLLIDERS: OrderedDict[tuple, CarCollider] = OrderedDict()
 
 
 def _model_key(car: VehicleInScene) -> tuple:
@@ -336,7 +336,7 @@ def add_people(
     body = load_body_model(cfg.asset)
     order = sorted(by_car)
     draws = rng.random(len(order))  # one draw per candidate car, in car order: reproducible
-    chosen = [i for i, d in zip(order, draws) if d < p_human]
+    chosen = [i for i, d in zip(order, draws, strict=True) if d < p_human]
     if len(chosen) > max_people:
         chosen = sorted(rng.choice(chosen, size=max_people, replace=False).tolist())
     people = []

@@ -95,7 +95,7 @@ class SynthCar:
 
 
 def _smooth_profile(points, s: np.ndarray, width: float = 0.03) -> np.ndarray:
-    xs, ys = zip(*points)
+    xs, ys = zip(*points, strict=True)
     fine = np.linspace(0, 1, 801)
     f = np.interp(fine, xs, ys)
     k = max(1, int(width * 800))

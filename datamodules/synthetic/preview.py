@@ -30,7 +30,7 @@ _SHORT = {
 
 
 def state_text(states) -> str:
-    items = [_SHORT[n] for n, v in zip(STATE_ITEMS, states) if v]
+    items = [_SHORT[n] for n, v in zip(STATE_ITEMS, states, strict=True) if v]
     return ",".join(items) if items else "common"
 
 

@@ -158,7 +158,7 @@ class RenderResult:
     part_masks: list[np.ndarray]  # per car (H, W) bool, visible pixels of its parts in non-default state
 
 
-def _ground(st: "Structure", road: Road) -> np.ndarray:
+def _ground(st: Structure, road: Road) -> np.ndarray:
     """A structure's centre in road coordinates (origin at the camera)."""
     return st.centre + np.array([0.0, road.camera_height, 0.0])
 
@@ -190,7 +190,7 @@ def _pixel_rays(K: np.ndarray, W: int, H: int) -> np.ndarray:
     return _RAY_CACHE[key]
 
 
-def _structures_mesh(structures: list["Structure"], road: Road):
+def _structures_mesh(structures: list[Structure], road: Road):
     """All roadside boxes as one camera-frame mesh: vertices, faces and the box index of each face."""
     if not structures:
         return None

@@ -72,7 +72,7 @@ class WorldSettings:
     max_people: int = 2
 
     @classmethod
-    def from_dict(cls, d: dict) -> "WorldSettings":
+    def from_dict(cls, d: dict) -> WorldSettings:
         known = set(cls.__dataclass_fields__)
         unknown = set(d) - known
         if unknown:
@@ -162,7 +162,7 @@ def _backgrounds(s: WorldSettings) -> list[Path]:
 _WORKER: dict = {}
 
 
-def _init_worker(settings: WorldSettings, assets: "_Assets | None" = None):
+def _init_worker(settings: WorldSettings, assets: _Assets | None = None):
     _WORKER["s"] = settings
     _WORKER["assets"] = assets if assets is not None else _make_assets(settings)
     _WORKER["real_poses"] = load_real_poses(settings.poses_dir) if settings.poses_dir else None
@@ -206,7 +206,7 @@ def _visible_rate(car: CarInstance, scene: Scene, visible: int) -> float:
 
 def _car_poses(scene: Scene, res: RenderResult) -> list[CarPose]:
     out = []
-    for car, m in zip(scene.cars, res.instance_masks):
+    for car, m in zip(scene.cars, res.instance_masks, strict=True):
         area = int(m.sum())
         out.append(
             CarPose(
@@ -238,7 +238,7 @@ def _coco_annotations(scene: Scene, res: RenderResult, min_area: int) -> list[di
     from datamodules.vus_coco import encode_mask
 
     anns = []
-    for i, (car, m, pm) in enumerate(zip(scene.cars, res.instance_masks, res.part_masks)):
+    for i, (car, m, pm) in enumerate(zip(scene.cars, res.instance_masks, res.part_masks, strict=True)):
         area = int(m.sum())
         if area < min_area:
             continue

@@ -71,9 +71,9 @@ def render_shaded(scene, motions: dict | None = None, light=(0.35, -0.8, -0.45))
     Returns:
         (H, W, 3) uint8 RGB.
     """
+    from augment.camera import pose_to_rt
     from augment.edit.movable import open_vertices
     from augment.edit.scene import model_data
-    from augment.camera import pose_to_rt
     from augment.raster import Raster, rasterize
 
     H, W = scene.size
@@ -309,7 +309,7 @@ def _fidelity(models, pose_files, size, max_pairs=24, seed=0) -> dict:
         scene = build_scene(models, cars, size)
         state = render_scene(scene)
         stats = car_stats(scene, state)
-        for i, (car, st) in enumerate(zip(scene.cars, stats)):
+        for i, (car, st) in enumerate(zip(scene.cars, stats, strict=True)):
             if acc.count >= max_pairs or st.visible_pixels < 3000 or st.truncation > 0.05:
                 continue
             cands = [p for p in car.parts.movable() if st.part_pixels.get(p, 0) >= 200]

@@ -52,7 +52,7 @@ def print_table(header: list[str], rows: list[list]) -> None:
     cells = [[str(h) for h in header]] + [[f"{c:.2f}" if isinstance(c, float) else str(c) for c in r] for r in rows]
     widths = [max(len(r[i]) for r in cells) for i in range(len(header))]
     for j, r in enumerate(cells):
-        print(" | ".join(c.rjust(w) for c, w in zip(r, widths)))
+        print(" | ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)))
         if j == 0:
             print("-+-".join("-" * w for w in widths))
 

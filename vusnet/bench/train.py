@@ -143,7 +143,7 @@ def main(argv: list[str]) -> dict:
         if i >= args["warmup"]:
             for lst, t in pair:
                 lst.append(t)
-    ratios = [a / b for a, b in zip(t_vus, t_plain)]
+    ratios = [a / b for a, b in zip(t_vus, t_plain, strict=True)]
     aug, note = (
         (None, "augment=false") if not args["augment"] else augment_ms_per_image((width, height), args["augment_files"])
     )

@@ -318,7 +318,7 @@ def compare(argv: list[str] | None = None) -> str:
     rows = table_rows(runs, columns)
     if table == "size":
         header.insert(1, "train images")
-        for row, r in zip(rows, runs):
+        for row, r in zip(rows, runs, strict=True):
             row.insert(1, train_size(r) or "missing")
     csv_header, csv_rows = list(header), [list(row) for row in rows]
     if table in TRANSPOSED and not args.metrics:
@@ -341,13 +341,13 @@ def compare(argv: list[str] | None = None) -> str:
     if diff:
         print("\nsettings that differ between these runs:")
         for k, vals in diff.items():
-            print(f"  {k}: " + " | ".join(f"{r.name}={v}" for r, v in zip(runs, vals)))
+            print(f"  {k}: " + " | ".join(f"{r.name}={v}" for r, v in zip(runs, vals, strict=True)))
     out = Path(args.out) if args.out else Path(args.runs[0])
     out.mkdir(parents=True, exist_ok=True)
     with (out / "compare.csv").open("w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(csv_header + ["status", "path"])
-        for row, r in zip(csv_rows, runs):
+        for row, r in zip(csv_rows, runs, strict=True):
             w.writerow(row + [r.state, str(r.path)])
     plot(runs, columns, table, out / "compare.png")
     print(f"\nwrote {out / 'compare.csv'} and {out / 'compare.png'}")

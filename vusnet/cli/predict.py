@@ -48,7 +48,7 @@ def prediction_json(pred: dict, score_thresh: float) -> list[dict]:
             "score": round(score, 4),
         }
         if "states" in pred:
-            d["states"] = {name: round(float(p), 4) for name, p in zip(STATE_ITEMS, pred["states"][i])}
+            d["states"] = {name: round(float(p), 4) for name, p in zip(STATE_ITEMS, pred["states"][i], strict=True)}
         if "masks" in pred:
             d["mask"] = encode_mask(np.asarray(pred["masks"][i]).reshape(pred["masks"].shape[-2:]) > 0.5)
         if "part_masks" in pred:

@@ -187,7 +187,9 @@ class VUSLitModule(L.LightningModule):
         every = self.hparams.train_image_every_n_steps
         if self.hparams.train_images and every and self.global_step % every == 0 and self._tensorboard():
             n = self.hparams.train_images
-            self._log_images("train_samples", [draw_target(im, t) for im, t in zip(images[:n], targets[:n])])
+            self._log_images(
+                "train_samples", [draw_target(im, t) for im, t in zip(images[:n], targets[:n], strict=True)]
+            )
         return loss
 
     # ------------------------------------------------------------------------------------- resuming
@@ -218,7 +220,10 @@ class VUSLitModule(L.LightningModule):
         if stage == "val" and batch_idx == 0 and self.hparams.val_images and not self.trainer.sanity_checking:
             n = self.hparams.val_images
             thr = self.hparams.vis_score_thresh
-            self._log_images("val_predictions", [draw_prediction(im, p, thr) for im, p in zip(images[:n], preds_cpu)])
+            self._log_images(
+                "val_predictions",
+                [draw_prediction(im, p, thr) for im, p in zip(images[:n], preds_cpu[:n], strict=True)],
+            )
 
     def validation_step(self, batch, batch_idx: int) -> None:
         self._eval_step(batch, batch_idx, self.val_evaluator, "val")

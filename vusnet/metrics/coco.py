@@ -71,7 +71,7 @@ def coco_evaluate(gt: dict, dets: list[dict], iou_type: str, backend: str = "pyc
         ev.accumulate()
         ev.summarize()
     stats = np.asarray(ev.stats, dtype=np.float64)
-    out = {k: (float(v) if v > -1 else float("nan")) for k, v in zip(STAT_NAMES, stats)}
+    out = {k: (float(v) if v > -1 else float("nan")) for k, v in zip(STAT_NAMES, stats, strict=True)}
     # precision: (T iou thresholds, R recall points, K categories, A area ranges, M max-dets)
     precision = np.asarray(ev.eval["precision"])
     cat_ids = list(ev.params.catIds)

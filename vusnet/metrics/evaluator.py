@@ -173,7 +173,7 @@ class VUSEvaluator:
     def update(self, preds: Sequence[dict], targets: Sequence[dict]) -> None:
         if len(preds) != len(targets):
             raise ValueError(f"update: {len(preds)} predictions for {len(targets)} targets")
-        for p, t in zip(preds, targets):
+        for p, t in zip(preds, targets, strict=True):
             self._update_one(p, t)
 
     process = update  # detectron2's name
@@ -208,7 +208,7 @@ class VUSEvaluator:
         )
         g_rles = encode_masks(g_masks)
         g_areas = g_masks.reshape(len(g_masks), -1).sum(1) if len(g_masks) else np.zeros(0)
-        for box, lab, rle, area in zip(g_boxes, g_labels, g_rles, g_areas):
+        for box, lab, rle, area in zip(g_boxes, g_labels, g_rles, g_areas, strict=True):
             self.gt.append(
                 {
                     "id": len(self.gt) + 1,
@@ -281,7 +281,7 @@ class VUSEvaluator:
         self.max_iou["bbox"] += best_box[uncommon].tolist()
         self.max_iou["bbox_all"] += best_box.tolist()
         if p_masks is not None:
-            conf_rles = [r for r, c in zip(p_rles, conf) if c]
+            conf_rles = [r for r, c in zip(p_rles, conf, strict=True) if c]
             seg_iou = (
                 np.asarray(mask_utils.iou(conf_rles, g_rles, crowd), dtype=np.float64).reshape(len(conf_rles), -1)
                 if conf_rles and g_rles
@@ -326,7 +326,9 @@ class VUSEvaluator:
                 rate = self.state_counts[key] / m if m else np.full(len(self.state_items), np.nan)
                 out[f"state_match{suffix}"] = float(np.mean(rate)) if m else float("nan")
                 if key == "uncommon":
-                    out.update({f"state_match_{name}": float(r) for name, r in zip(self.state_items, rate)})
+                    out.update(
+                        {f"state_match_{name}": float(r) for name, r in zip(self.state_items, rate, strict=True)}
+                    )
                 total = self.state_total[key]
                 out[f"state_recall{suffix}"] = m / total if total else float("nan")
         return out

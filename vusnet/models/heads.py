@@ -55,7 +55,7 @@ def gather_per_roi(values: list[Tensor], matched_idxs: list[Tensor]) -> Tensor:
     image i gets ``values[i][j]`` (states, labels, ...). Shapes: values[i] (N_i, ...), matched_idxs[i]
     (P_i,) int64 -> (sum P_i, ...).
     """
-    return torch.cat([v[idx] for v, idx in zip(values, matched_idxs)], dim=0)
+    return torch.cat([v[idx] for v, idx in zip(values, matched_idxs, strict=True)], dim=0)
 
 
 def part_mask_loss(
@@ -82,7 +82,7 @@ def part_mask_loss(
     """
     m = part_logits.shape[-1]
     targets, keep_all = [], []
-    for props, parts, labels, idx in zip(proposals, gt_part_masks, gt_labels, matched_idxs):
+    for props, parts, labels, idx in zip(proposals, gt_part_masks, gt_labels, matched_idxs, strict=True):
         keep = labels[idx] == uncommon_label
         keep_all.append(keep)
         if keep.any():

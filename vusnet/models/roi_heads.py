@@ -90,7 +90,7 @@ class VUSRoIHeads(RoIHeads):
 
         # Positive RoIs and the GT instance each one is matched to (kept, unlike torchvision's forward).
         pos_props, pos_idx = [], []
-        for props, lab, idx in zip(proposals, labels, matched_idxs):
+        for props, lab, idx in zip(proposals, labels, matched_idxs, strict=True):
             pos = torch.where(lab > 0)[0]
             pos_props.append(props[pos])
             pos_idx.append(idx[pos])
@@ -124,19 +124,19 @@ class VUSRoIHeads(RoIHeads):
         box_features = self.box_head(self.box_roi_pool(features, proposals, image_shapes))
         class_logits, box_regression = self.box_predictor(box_features)
         boxes, scores, labels = self.postprocess_detections(class_logits, box_regression, proposals, image_shapes)
-        result = [{"boxes": b, "labels": lab, "scores": s} for b, s, lab in zip(boxes, scores, labels)]
+        result = [{"boxes": b, "labels": lab, "scores": s} for b, s, lab in zip(boxes, scores, labels, strict=True)]
 
         mask_features = self.mask_head(self.mask_roi_pool(features, boxes, image_shapes))
         mask_logits = self.mask_predictor(mask_features)
-        for r, prob in zip(result, maskrcnn_inference(mask_logits[:, : self.num_classes], labels)):
+        for r, prob in zip(result, maskrcnn_inference(mask_logits[:, : self.num_classes], labels), strict=True):
             r["masks"] = prob
         counts = [len(b) for b in boxes]
         if self.part_head:
             parts = mask_logits[:, self.num_classes : self.num_classes + 1].sigmoid()
-            for r, p in zip(result, parts.split(counts, dim=0)):
+            for r, p in zip(result, parts.split(counts, dim=0), strict=True):
                 r["part_masks"] = p
         if self.state_head is not None:
             states = self._state_logits(features, boxes, image_shapes, mask_features).sigmoid()
-            for r, s in zip(result, states.split(counts, dim=0)):
+            for r, s in zip(result, states.split(counts, dim=0), strict=True):
                 r["states"] = s
         return result

@@ -47,7 +47,7 @@ class VUSTransform(GeneralizedRCNNTransform):
             return result
         parts = [r.pop("part_masks", None) for r in result]
         result = super().postprocess(result, image_shapes, original_image_sizes)
-        for r, p, size in zip(result, parts, original_image_sizes):
+        for r, p, size in zip(result, parts, original_image_sizes, strict=True):
             if p is not None:
                 # Boxes are already in original-image pixels here, as paste_masks_in_image expects.
                 r["part_masks"] = paste_masks_in_image(p, r["boxes"], size)
