@@ -21,14 +21,20 @@ def _run(d, exp, metrics, max_images=None):
 
 def test_compare_table_missing_and_failed(tmp_path, capsys):
     sweep = tmp_path / "sweep"
-    _run(sweep / "0", "a", {"test/bbox_map": 0.5, "test/segm_map": 0.25, "test/state_match": 0.9}, 50)
+    _run(
+        sweep / "0",
+        "a",
+        {"test/bbox_map": 0.5, "test/segm_map": 0.25, "test/state_match": 0.9, "test/state_match_all_closed": 0.875},
+        50,
+    )
     _run(sweep / "1", "b", {"test/bbox_map": 0.75}, 100)
     _run(sweep / "2", "c", None)
     text = compare([str(sweep), "--table", "ablation"])
     lines = text.splitlines()
-    assert lines[2] == "| a | 0.500 | 0.250 | missing | 0.900 |"
-    assert lines[3] == "| b | 0.750 | missing | missing | missing |"
-    assert lines[4] == "| c | failed | failed | failed | failed |"
+    assert lines[0].endswith("| State Desc. | State all-closed | State F1 |")
+    assert lines[2] == "| a | 0.500 | 0.250 | missing | 0.900 | 0.875 | missing |"
+    assert lines[3] == "| b | 0.750 | missing | missing | missing | missing | missing |"
+    assert lines[4] == "| c | failed | failed | failed | failed | failed | failed |"
     out = capsys.readouterr().out
     assert "model.backbones: a=a | b=b | c=c" in out
     assert "data.train.source.max_images" in out
@@ -57,7 +63,14 @@ def test_compare_paper_tables_layout_and_incomplete_runs(tmp_path, capsys):
         "struct_two_frozen",
         "structure",
         "T. B. Frozen",
-        {"test/bbox_map": 0.7, "test/segm_map": 0.5, "test/part_map": 0.25, "test/state_match": 0.875},
+        {
+            "test/bbox_map": 0.7,
+            "test/segm_map": 0.5,
+            "test/part_map": 0.25,
+            "test/state_match": 0.875,
+            "test/state_match_all_closed": 0.8125,
+            "test/state_f1": 0.25,
+        },
     )
     _paper_run(
         sweep / "1", "struct_single_trainable", "structure", "S. B. Retrained", None, {"status": "running", "pid": 1}
@@ -74,6 +87,8 @@ def test_compare_paper_tables_layout_and_incomplete_runs(tmp_path, capsys):
     assert lines[0] == "| Tasks | S. B. Retrained | S. B. Frozen | T. B. Frozen |"
     assert lines[2] == "| Detection (mAP) | incomplete | failed | 0.700 |"
     assert lines[5] == "| State Description | incomplete | failed | 0.875 |"
+    assert lines[6] == "| State all-closed | incomplete | failed | 0.812 |"
+    assert lines[7] == "| State F1 | incomplete | failed | 0.250 |"
     out = capsys.readouterr().out
     assert out.startswith("table: structure")
     assert "S. B. Frozen: failed (RuntimeError: out of memory)" in out

@@ -242,3 +242,79 @@ def test_merge_equals_single_pass():
     ra, r1 = a.compute(), one.compute()
     for k in r1:
         assert (np.isnan(ra[k]) and np.isnan(r1[k])) or ra[k] == pytest.approx(r1[k]), k
+
+
+def test_state_precision_recall_f1_and_all_closed_by_hand():
+    # Same cars as test_state_match_and_recall. Matched car_uncommon pairs:
+    #   car 0: GT {trunk_lifted, door_fr_open}, predicted {trunk_lifted}  -> TP trunk, FN door_fr
+    #   car 1: GT {headlight_left_turn}, predicted {left, right turn}     -> TP left, FP right
+    # precision: trunk 1/1, door_fr undefined (nothing predicted), left 1/1, right 0/1
+    # recall:    trunk 1/1, door_fr 0/1, left 1/1, right undefined (never set in GT)
+    # F1 = 2TP / (2TP + FP + FN): trunk 1, door_fr 0, left 1, right 0; the 8 others undefined -> macro 0.5
+    # all-closed predictor over the 2 matched cars: 3 items are set once (1/2 right), 9 never (2/2 right)
+    s_gt = np.zeros((3, 12))
+    s_gt[0, [1, 3]] = 1
+    s_gt[1, [6]] = 1
+    gt = make_target([[0, 0, 20, 20], [30, 0, 50, 20], [60, 30, 90, 60]], [2, 2, 1], s_gt.tolist())
+    s_pr = np.zeros((3, 12))
+    s_pr[0, [1]] = 0.9
+    s_pr[1, [6, 7]] = 0.8
+    s_pr[2, [0]] = 0.7  # below score_thresh: its FP on bonnet_lifted does not count
+    pred = make_pred([[0, 0, 20, 20], [31, 0, 50, 20], [60, 30, 90, 60]], [2, 2, 1], [0.95, 0.9, 0.3], s_pr.tolist())
+    ev = VUSEvaluator(score_thresh=0.5)
+    ev.update([pred], [gt])
+    m = ev.compute()
+    assert m["state_precision_trunk_lifted"] == 1.0 and m["state_recall_trunk_lifted"] == 1.0
+    assert np.isnan(m["state_precision_door_fr_open"]) and m["state_recall_door_fr_open"] == 0.0
+    assert m["state_f1_door_fr_open"] == 0.0
+    assert m["state_precision_headlight_right_turn"] == 0.0 and np.isnan(m["state_recall_headlight_right_turn"])
+    assert m["state_f1_headlight_right_turn"] == 0.0 and m["state_f1_headlight_left_turn"] == 1.0
+    assert np.isnan(m["state_f1_bonnet_lifted"]) and np.isnan(m["state_precision_bonnet_lifted"])
+    assert m["state_f1"] == pytest.approx(0.5)
+    assert m["state_match_all_closed"] == pytest.approx((9 + 3 * 0.5) / 12)
+    assert m["state_match"] == pytest.approx(22 / 24)  # unchanged beside the new keys
+    for kind in ("precision", "recall", "f1"):
+        assert set(f"state_{kind}_{s}" for s in STATE_ITEMS) <= set(m)
+
+
+def test_all_closed_predictor_scores_its_floor_and_f1_zero():
+    # Two images; the prediction is the all-closed vector on every car, so its match rate is the floor.
+    s_gt = np.zeros((2, 12))
+    s_gt[0, [2, 10]] = 1  # door_fl_open, taillight_stop
+    s_gt[1, [2]] = 1
+    gt = make_target([[0, 0, 20, 20], [30, 0, 50, 20]], [2, 2], s_gt.tolist())
+    pred = make_pred([[0, 0, 20, 20], [30, 0, 50, 20]], [2, 2], [0.9, 0.9], np.zeros((2, 12)).tolist())
+    ev = VUSEvaluator()
+    ev.update([pred, pred], [gt, gt])
+    m = ev.compute()
+    # 4 matched cars: door_fl set on all 4 (0/4 right), taillight_stop on 2 (2/4), 10 items never set
+    assert m["state_match_all_closed"] == pytest.approx((0 + 0.5 + 10) / 12)
+    assert m["state_match"] == pytest.approx(m["state_match_all_closed"])
+    assert m["state_f1_door_fl_open"] == 0.0 and m["state_recall_door_fl_open"] == 0.0
+    assert m["state_f1"] == 0.0  # the two items that occur, both F1 0
+    # A perfect prediction on the same cars: F1 1, match 1, the floor unchanged.
+    ev.reset()
+    perfect = make_pred([[0, 0, 20, 20], [30, 0, 50, 20]], [2, 2], [0.9, 0.9], s_gt.tolist())
+    ev.update([perfect, perfect], [gt, gt])
+    m = ev.compute()
+    assert m["state_f1"] == 1.0 and m["state_match"] == 1.0
+    assert m["state_match_all_closed"] == pytest.approx(10.5 / 12)
+
+
+def test_state_confusion_merges():
+    preds, targets = _random_case(5)
+    rng = np.random.default_rng(3)
+    for p, t in zip(preds, targets, strict=True):  # random set items on GT and predictions
+        t["states"] = torch.as_tensor(rng.random(t["states"].shape) < 0.3, dtype=torch.float32)
+        p["states"] = torch.as_tensor(rng.random(p["states"].shape), dtype=torch.float32)
+    one = VUSEvaluator(score_thresh=0.0)
+    one.update(preds, targets)
+    a, b = VUSEvaluator(score_thresh=0.0), VUSEvaluator(score_thresh=0.0)
+    a.update(preds[:2], targets[:2])
+    b.update(preds[2:], targets[2:])
+    a.merge(b.state_dict())
+    for k in ("tp", "fp", "fn"):
+        assert a.state_confusion[k].tolist() == one.state_confusion[k].tolist()
+    assert one.state_confusion["tp"].sum() > 0 and one.state_confusion["fn"].sum() > 0
+    ra, r1 = a.compute(), one.compute()
+    assert ra["state_f1"] == pytest.approx(r1["state_f1"]) and 0 < r1["state_f1"] < 1

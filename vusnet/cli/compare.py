@@ -9,7 +9,8 @@ listed), one that has not finished (still running, or killed) as ``incomplete``.
 
 Tables (``--table``; ``auto`` takes the one the runs' experiments name in ``paper.table``):
 ``comparison`` (methods x max-IoU 2D detection / instance segmentation, the baseline comparison),
-``ablation`` (methods x detection, instance, part mAP, state match: the data-pipeline ablation),
+``ablation`` (methods x detection, instance, part mAP, state match: the data-pipeline ablation; every
+table with the state match also shows what the all-closed predictor scores and the state F1),
 ``structure`` and ``envmap`` (tasks x runs, as the paper prints the network-structure and
 environment-map tables), ``size`` (runs with their number of training images; the plot is metric against
 size). Rows are named by each experiment's ``paper.row`` (e.g. "Mask-RCNN + Our Data"), else by the
@@ -32,6 +33,8 @@ _MAP_COLUMNS = [
     ("Instance Seg.", "test/segm_map"),
     ("Part Seg.", "test/part_map"),
     ("State Desc.", "test/state_match"),
+    ("State all-closed", "test/state_match_all_closed"),
+    ("State F1", "test/state_f1"),
 ]
 TABLES = {
     "comparison": [("2D Det. (IoU)", "test/bbox_max_iou"), ("Ins. Seg. (IoU)", "test/segm_max_iou")],
@@ -41,12 +44,16 @@ TABLES = {
         ("Ins. Seg. (mAP)", "test/segm_map"),
         ("Part Seg. (mAP)", "test/part_map"),
         ("State Description", "test/state_match"),
+        ("State all-closed", "test/state_match_all_closed"),
+        ("State F1", "test/state_f1"),
     ],
     "envmap": [
         ("2D Detection (mAP)", "test/bbox_map"),
         ("Ins. Seg. (mAP)", "test/segm_map"),
         ("Part Seg. (mAP)", "test/part_map"),
         ("State Description", "test/state_match"),
+        ("State all-closed", "test/state_match_all_closed"),
+        ("State F1", "test/state_f1"),
     ],
     "size": _MAP_COLUMNS,
 }

@@ -49,6 +49,8 @@ HEADLINE_METRICS = (
     "segm_map",
     "part_map",
     "state_match",
+    "state_match_all_closed",
+    "state_f1",
     "bbox_max_iou",
     "segm_max_iou",
     "bbox_map_car_uncommon",

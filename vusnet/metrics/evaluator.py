@@ -15,6 +15,15 @@ Metrics (the paper, Sec. "Evaluation Metric"), as flat keys:
     over GT car_uncommon instances; ``state_match`` = mean over the 12 items; ``state_match_all`` = the
     same mean over all GT cars (common ones have the all-zero vector). ``state_recall`` = fraction of GT
     car_uncommon instances matched at all (unmatched ones do not enter the match rate).
+  - ``state_match_all_closed``: the match rate the all-closed predictor (every item 0) scores on the same
+    matched car_uncommon instances: a floor ``state_match`` must beat to show a learnt state head (most
+    items of an uncommon car are closed, so the floor is high).
+  - ``state_precision_<item>``, ``state_recall_<item>``, ``state_f1_<item>``: detection quality of the
+    set ("on"/"open") value of each item over the same matched car_uncommon instances: TP = predicted and
+    GT set, FP = predicted set, GT not, FN = GT set, predicted not; precision TP / (TP + FP), recall
+    TP / (TP + FN), F1 2TP / (2TP + FP + FN), NaN where the denominator is 0 (e.g. an item never set in
+    GT nor predicted). ``state_f1`` is their macro mean over the items with a defined F1 (NaN if none).
+    The all-closed predictor scores F1 0 on every item that occurs.
   - ``bbox_max_iou``, ``segm_max_iou``: the paper's "maximum IoU" of its baseline comparison, which
     avoids AP because a detector that cannot tell common from uncommon cars is penalised by detecting
     the (unannotated) common ones: per GT car_uncommon instance, the highest IoU with any prediction
@@ -124,6 +133,8 @@ class VUSEvaluator:
         self.state_counts = {"uncommon": np.zeros(s, np.int64), "all": np.zeros(s, np.int64)}
         self.state_matched = {"uncommon": 0, "all": 0}
         self.state_total = {"uncommon": 0, "all": 0}
+        # Per item over matched car_uncommon instances: true / false positives, false negatives of "set".
+        self.state_confusion = {"tp": np.zeros(s, np.int64), "fp": np.zeros(s, np.int64), "fn": np.zeros(s, np.int64)}
         self.has_states = False
         self.has_parts = False
 
@@ -142,6 +153,7 @@ class VUSEvaluator:
                 "state_counts",
                 "state_matched",
                 "state_total",
+                "state_confusion",
                 "has_states",
                 "has_parts",
             )
@@ -166,6 +178,8 @@ class VUSEvaluator:
             self.state_counts[key] = self.state_counts[key] + other["state_counts"][key]
             self.state_matched[key] += other["state_matched"][key]
             self.state_total[key] += other["state_total"][key]
+        for key in self.state_confusion:
+            self.state_confusion[key] = self.state_confusion[key] + other["state_confusion"][key]
         self.has_states |= other["has_states"]
         self.has_parts |= other["has_parts"]
 
@@ -303,6 +317,11 @@ class VUSEvaluator:
                 self.state_matched[key] += int(m.sum())
                 if m.any():
                     self.state_counts[key] += (p_states[match[m]] == g_states[m]).sum(0)
+                    if key == "uncommon":
+                        p, g = p_states[match[m]], g_states[m]
+                        self.state_confusion["tp"] += (p & g).sum(0)
+                        self.state_confusion["fp"] += (p & ~g).sum(0)
+                        self.state_confusion["fn"] += (~p & g).sum(0)
 
     # --------------------------------------------------------------------------------------- compute
     def compute(self) -> dict[str, float]:
@@ -331,4 +350,25 @@ class VUSEvaluator:
                     )
                 total = self.state_total[key]
                 out[f"state_recall{suffix}"] = m / total if total else float("nan")
+            out.update(self._state_item_scores())
+        return out
+
+    def _state_item_scores(self) -> dict[str, float]:
+        """All-closed floor, per-item precision / recall / F1 of the set value and their macro F1."""
+        tp, fp, fn = (self.state_confusion[k].astype(np.float64) for k in ("tp", "fp", "fn"))
+        m = self.state_matched["uncommon"]
+        # The all-closed predictor is right on an item exactly where GT is 0: m - (TP + FN) of m.
+        closed = 1.0 - (tp + fn) / m if m else np.full(len(self.state_items), np.nan)
+        out = {"state_match_all_closed": float(np.mean(closed)) if m else float("nan")}
+
+        def ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray:
+            return np.divide(num, den, out=np.full(num.shape, np.nan), where=den > 0)
+
+        precision, recall, f1 = ratio(tp, tp + fp), ratio(tp, tp + fn), ratio(2 * tp, 2 * tp + fp + fn)
+        for name, p, r, f in zip(self.state_items, precision, recall, f1, strict=True):
+            out[f"state_precision_{name}"] = float(p)
+            out[f"state_recall_{name}"] = float(r)
+            out[f"state_f1_{name}"] = float(f)
+        defined = f1[~np.isnan(f1)]
+        out["state_f1"] = float(defined.mean()) if defined.size else float("nan")
         return out
