@@ -270,13 +270,13 @@ def shade(
     ao = _per_point(ambient_occlusion, N, 1)
     emit = _per_point(emission, N, 3)
 
-    l = env.sun_direction[None, :]
+    sun = env.sun_direction[None, :]
     ndl = np.clip(n @ env.sun_direction, 0.0, 1.0)
     e_sky = env.irradiance(n)
     diffuse = albedo / np.pi * (ao[:, None] * e_sky + (vis * ndl)[:, None] * env.sun_irradiance[None, :])
 
     # GGX microfacet specular for the sun (Walter et al. 2007, Schlick-Smith G).
-    h = _normalize(l + v)
+    h = _normalize(sun + v)
     ndh = np.clip(np.sum(n * h, axis=1), 0.0, 1.0)
     vdh = np.clip(np.sum(v * h, axis=1), 0.0, 1.0)
     a2 = (rough**2) ** 2

@@ -550,7 +550,7 @@ class KagglePKUTree(ApolloCar3DTree):
         elif split != "all":
             raise ApolloDataError(f"split must be 'train', 'val' or 'all', got {split!r}")
         self.samples = []
-        for ln, row in enumerate(rows, 2):
+        for row in rows:
             image_id = row["ImageId"]
             image_path = self.root / "train_images" / f"{image_id}.jpg"
             try:

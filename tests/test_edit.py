@@ -129,11 +129,11 @@ def test_car_in_front_stays_in_front_and_open_part_covers_car_behind():
     front_car = before.mesh_id == 1
     assert front_car.sum() > 100
     np.testing.assert_array_equal(res.image[front_car], scene.image[front_car])
-    lab = {l.car_index: l for l in res.labels}
+    lab = {label.car_index: label for label in res.labels}
     assert lab[1].category == CATEGORY_CAR and lab[1].states.sum() == 0
     np.testing.assert_array_equal(lab[1].mask, front_car)
     # instance masks partition the image: no pixel in two cars
-    total = sum(l.mask.astype(int) for l in res.labels)
+    total = sum(label.mask.astype(int) for label in res.labels)
     assert total.max() == 1
     # pixels car 0 took from car 2 (the door swinging over it) left car 2's mask
     took = lab[0].mask & (before.mesh_id == 2)
@@ -153,10 +153,10 @@ def test_awkward_cars_do_not_crash(warp):
     edits = [CarEdit(i, DOOR_OPEN, ("alarm",)) for i in range(len(poses))]
     res = edit_scene(scene, np.random.default_rng(0), EditConfig(warp=warp), edits=edits)
     assert res.image.shape == scene.image.shape
-    for l in res.labels:
-        assert l.bbox == bbox_from_mask(l.mask)
-        assert not (l.part_mask & ~l.mask).any()
-    assert 2 not in {l.car_index for l in res.labels}  # behind the camera: not in the image
+    for label in res.labels:
+        assert label.bbox == bbox_from_mask(label.mask)
+        assert not (label.part_mask & ~label.mask).any()
+    assert 2 not in {label.car_index for label in res.labels}  # behind the camera: not in the image
     # the sampler skips them with counted reasons
     res = edit_scene(scene, np.random.default_rng(0), EditConfig(p_edit=1.0))
     assert res.stats["behind_camera"] == 1

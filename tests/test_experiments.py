@@ -7,6 +7,7 @@ build (one outputs folder per module).
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -162,10 +163,8 @@ def _toy_fit(tmp: Path, max_steps: int, crash_at: int | None = None, ckpt: Path 
         callbacks=[CrashAt(), ckpt_cb],
         use_distributed_sampler=False,
     )
-    try:
+    with contextlib.suppress(_Crash):
         trainer.fit(model, datamodule=dm, ckpt_path=str(ckpt) if ckpt else None)
-    except _Crash:
-        pass
     return model.seen, trainer, model
 
 

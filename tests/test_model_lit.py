@@ -121,7 +121,7 @@ def test_lr_schedule_warmup_then_step_decay():
     warm, decay = scheds[0]["scheduler"], scheds[1]["scheduler"]
     assert scheds[0]["interval"] == "step" and scheds[1]["interval"] == "epoch"
     lrs = []
-    for epoch in range(5):
+    for _epoch in range(5):
         for _ in range(3):  # 3 iterations per epoch
             lrs.append(opt.param_groups[0]["lr"])
             opt.step()

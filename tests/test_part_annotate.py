@@ -18,7 +18,7 @@ from augment.parts import Hinge, parse_parts
 @pytest.fixture(scope="module")
 def annotated(real_models):
     out = {}
-    for cid, m in real_models.items():
+    for m in real_models.values():
         t0 = time.perf_counter()
         ann, info = annotate_mesh(m.vertices, m.faces, m.name, m.car_type)
         out[m.name] = (m, ann, info, time.perf_counter() - t0)
@@ -54,7 +54,7 @@ def test_frame_is_not_assumed(real_models):
 
 @pytest.mark.slow
 def test_checks_pass_on_real_models(annotated):
-    for name, (m, ann, info, dt) in annotated.items():
+    for name, (m, ann, _info, dt) in annotated.items():
         r = check_annotation(ann, m.vertices, m.faces)
         assert r.ok, (name, r.problems)
         assert dt <= 2.0, (name, dt)
@@ -70,13 +70,13 @@ def test_trunk_kind_follows_the_body(annotated):
 
 
 def test_parts_sit_where_they_belong(annotated):
-    for name, (m, ann, info, dt) in annotated.items():
+    for name, (m, ann, _info, _dt) in annotated.items():
         R = np.stack([ann.frame["front"], ann.frame["left"], ann.frame["up"]])
         c = m.vertices @ R.T
         c -= [0.5 * (c[:, 0].min() + c[:, 0].max()), 0.0, c[:, 2].min()]
         H = c[:, 2].max()
 
-        def centre(part):
+        def centre(part, c=c, m=m, ann=ann):
             return c[np.unique(m.faces[ann.parts[part].faces])].mean(0)
 
         assert centre("bonnet")[0] > 0.4 * c[:, 0].max() and centre("bonnet")[2] > 0.45 * H, name

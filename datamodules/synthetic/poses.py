@@ -139,6 +139,14 @@ def pose_on_road(road: Road, lateral: float, forward: float, heading: float, bot
     return rt_to_pose(R_g, t)
 
 
+def _cars_clash(a: tuple[float, float, float], b: tuple[float, float, float], min_gap: tuple[float, float]) -> bool:
+    """Whether two cars at (lateral, forward, heading) on the road overlap."""
+    (xa, za, ha), (xb, zb, hb) = a, b
+    if abs(np.sin(ha)) < 0.3 and abs(np.sin(hb)) < 0.3:  # cars in lanes: boxes of ~2 x 5 m
+        return abs(xa - xb) < min_gap[0] and abs(za - zb) < min_gap[1]
+    return bool(np.hypot(xa - xb, za - zb) < 5.4)  # any orientation: discs around ~5 m cars
+
+
 def sample_car_positions(
     dist: PoseDistribution,
     rng: np.random.Generator,
@@ -161,15 +169,8 @@ def sample_car_positions(
         u = K[0, 0] * x / z + K[0, 2]
         if not (-0.15 * W < u < 1.15 * W):
             continue
-        heading = sample_heading(dist, rng)
-
-        def clash(ox, oz, oh):
-            aligned = abs(np.sin(heading)) < 0.3 and abs(np.sin(oh)) < 0.3
-            if aligned:  # cars in lanes: boxes of ~2 x 5 m
-                return abs(x - ox) < min_gap[0] and abs(z - oz) < min_gap[1]
-            return np.hypot(x - ox, z - oz) < 5.4  # any orientation: discs around ~5 m cars
-
-        if any(clash(*o) for o in out):
+        candidate = (x, z, sample_heading(dist, rng))
+        if any(_cars_clash(candidate, other, min_gap) for other in out):
             continue
-        out.append((x, z, heading))
+        out.append(candidate)
     return out

@@ -126,7 +126,8 @@ class CarInstance:
 @dataclass
 class Structure:
     """A roadside box (building, tree crown, trunk, pole): centre (x, y, z) in road coordinates with y
-    measured down from the road surface (so a box standing on the road has centre y = -half y), half extents, yaw about road-down, linear albedo, and whether it has a window pattern."""
+    measured down from the road surface (so a box standing on the road has centre y = -half y), half
+    extents, yaw about road-down, linear albedo, and whether it has a window pattern."""
 
     centre: np.ndarray
     half: np.ndarray

@@ -151,10 +151,7 @@ def sample_scene(
     ``stateful[i]``: whether asset i has movable parts/lights and may take an uncommon state."""
     road_half_width = float(rng.choice([7.0, 10.5, 14.0]))
     lane_width = 3.5
-    if real_poses:
-        road = _road_from_real(real_poses, 0.75)
-    else:
-        road = sample_road(dist, rng)
+    road = _road_from_real(real_poses, 0.75) if real_poses else sample_road(dist, rng)
     env = sample_environment(road, rng)
     structures = sample_structures(rng, road_half_width) if background is None else []
     cars = []

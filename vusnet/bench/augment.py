@@ -97,7 +97,7 @@ def render_shaded(scene, motions: dict | None = None, light=(0.35, -0.8, -0.45))
         rasterize(cam, data.faces, scene.K, H, W, out=raster, mesh_id=i)
     L = np.asarray(light, np.float64)
     L /= np.linalg.norm(L)
-    for i, car in enumerate(scene.cars):
+    for i in range(len(scene.cars)):
         m = raster.mesh_id == i
         if not m.any():
             continue
@@ -237,7 +237,10 @@ def _psnr_ssim(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> tuple[float, f
     psnr = 10 * np.log10(255.0**2 / max(mse, 1e-10))
     ya = a @ np.array([0.299, 0.587, 0.114])
     yb = b @ np.array([0.299, 0.587, 0.114])
-    blur = lambda x: cv2.GaussianBlur(x, (7, 7), 1.5)
+
+    def blur(x):
+        return cv2.GaussianBlur(x, (7, 7), 1.5)
+
     mu_a, mu_b = blur(ya), blur(yb)
     saa = blur(ya * ya) - mu_a**2
     sbb = blur(yb * yb) - mu_b**2

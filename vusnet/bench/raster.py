@@ -79,6 +79,31 @@ def accuracy(instances, size=(160, 128)) -> list[dict]:
     return rows
 
 
+def speed(X: np.ndarray, faces: np.ndarray, K: np.ndarray, size: tuple[int, int], repeat: int) -> dict:
+    """Median ms of one rasterisation of ``(X, faces)`` at ``size`` (W, H): fresh buffer, reused buffer, numpy."""
+    W, H = size
+    fresh = time_ms(lambda: rasterize(X, faces, K, H, W), repeat)
+    buf = Raster.empty(H, W)
+
+    def into_buffer():
+        buf.depth.fill(np.inf)
+        buf.face_id.fill(-1)
+        buf.mesh_id.fill(-1)
+        rasterize(X, faces, K, H, W, out=buf)
+
+    reused = time_ms(into_buffer, repeat)
+    np_ms = time_ms(lambda: numpy_zbuffer(X, faces, K, H, W), max(3, repeat // 3))
+    return {
+        "width": W,
+        "height": H,
+        "covered_pixels": int((buf.face_id >= 0).sum()),
+        "numba_ms": median(fresh),
+        "numba_reused_buffer_ms": median(reused),
+        "numpy_ms": median(np_ms),
+        "speedup_vs_numpy": median(np_ms) / median(fresh),
+    }
+
+
 def main(argv: list[str]) -> dict:
     opts = parse_kv(
         argv,
@@ -104,27 +129,8 @@ def main(argv: list[str]) -> dict:
     for label, size in (("full", full), ("half", (full[0] // 2, full[1] // 2))):
         W, H = size
         K = cam.scale_intrinsics(cam.APOLLO_CAMERA_5, full, size)
-        fresh = time_ms(lambda: rasterize(X, model.faces, K, H, W), opts["repeat"])
-        buf = Raster.empty(H, W)
-
-        def into_buffer():
-            buf.depth.fill(np.inf)
-            buf.face_id.fill(-1)
-            buf.mesh_id.fill(-1)
-            rasterize(X, model.faces, K, H, W, out=buf)
-
-        reused = time_ms(into_buffer, opts["repeat"])
-        np_ms = time_ms(lambda: numpy_zbuffer(X, model.faces, K, H, W), max(3, opts["repeat"] // 3))
-        covered = int((buf.face_id >= 0).sum())
-        entry = {
-            "width": W,
-            "height": H,
-            "covered_pixels": covered,
-            "numba_ms": median(fresh),
-            "numba_reused_buffer_ms": median(reused),
-            "numpy_ms": median(np_ms),
-            "speedup_vs_numpy": median(np_ms) / median(fresh),
-        }
+        entry = speed(X, model.faces, K, size, opts["repeat"])
+        covered = entry["covered_pixels"]
         result["speed"][label] = entry
         rows.append(
             [

@@ -9,8 +9,8 @@ both; ``step_ratio`` is the median over pairs of t_VUS / t_plain (target <= 1.1)
 
 The data side: ``augment_ms_per_image`` is the median time of one VUS edit of a whole image
 (``augment.edit.edit_scene``: every car that passes the sampler edited) on scenes of the real ApolloCar3D
-car models (automatic part annotations) and car_poses under ``../shared`` at the benchmark's image size, one core. It is ``null`` (with
-``augment_note`` saying why) when the editing code or that material is not available.
+car models (automatic part annotations) and car_poses under ``../shared`` at the benchmark's image size,
+one core. It is ``null`` (with ``augment_note`` saying why) when the editing code or that material is not available.
 
 Usage::
 

@@ -25,7 +25,7 @@ def _rewrite_pairs(argv: list[str]) -> list[str]:
     """``resolution=846,677`` -> ``resolution=[846,677]`` (and the same for cars_per_image)."""
     out = []
     for a in argv:
-        m = re.fullmatch(r"(\+*)(%s)=(\d+)[,x](\d+)" % "|".join(_PAIR_KEYS), a)
+        m = re.fullmatch(rf"(\+*)({'|'.join(_PAIR_KEYS)})=(\d+)[,x](\d+)", a)
         out.append(f"{m.group(1)}{m.group(2)}=[{m.group(3)},{m.group(4)}]" if m else a)
     return out
 

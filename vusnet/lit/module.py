@@ -58,7 +58,7 @@ def _plain(cfg: Any) -> Any:
     try:
         from omegaconf import DictConfig, ListConfig, OmegaConf
 
-        if isinstance(cfg, (DictConfig, ListConfig)):
+        if isinstance(cfg, DictConfig | ListConfig):
             return OmegaConf.to_container(cfg, resolve=True)
     except ImportError:  # pragma: no cover - omegaconf is a dependency
         pass
