@@ -220,9 +220,8 @@ class VHIEvaluator:
         out[f"{pre}_det_map"] = float(np.mean(aps)) if aps else float("nan")
         out[f"{pre}_det_map_11pt"] = float(np.mean(aps11)) if aps11 else float("nan")
         # Description: one class per (interaction, part) with GT.
-        desc = sorted(
-            {(int(lab), int(part)) for im in self.images for lab, part in zip(im["g_labels"], im["g_parts"], strict=True)}
-        )
+        gt_classes = (zip(im["g_labels"].tolist(), im["g_parts"].tolist(), strict=True) for im in self.images)
+        desc = sorted({pair for pairs in gt_classes for pair in pairs})
         daps, daps11 = [], []
         for c, part in desc:
             ap, ap11 = self._class_ap(
