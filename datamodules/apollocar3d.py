@@ -33,6 +33,8 @@ import cv2
 import numpy as np
 
 from augment.camera import APOLLO_CAMERA_5, APOLLO_CAMERA_6, APOLLO_IMAGE_SIZE, intrinsics
+from augment.io import ImageReadError, write_json
+from augment.io import read_image as strict_read_image
 from augment.safe_pickle import NumpyOnlyUnpickler
 from datamodules.apollo_models import APOLLO_CAR_MODELS
 
@@ -70,11 +72,20 @@ def _check_mesh(path: Path, vertices, faces, one_based: bool) -> tuple[np.ndarra
     if not np.all(np.isfinite(v)):
         raise ApolloDataError(f"{path}: field 'vertices' contains NaN or inf")
     try:
-        f = np.asarray(faces, dtype=np.int64)
+        f_raw = np.asarray(faces)
+        f = f_raw.astype(np.int64)
     except (TypeError, ValueError):
         raise ApolloDataError(f"{path}: field 'faces' is not an integer (F, 3) array") from None
     if f.ndim != 2 or f.shape[1] != 3 or f.shape[0] == 0:
         raise ApolloDataError(f"{path}: field 'faces' must be (F, 3) with F >= 1, got shape {f.shape}")
+    if f_raw.dtype.kind not in "iu":
+        as_float = f_raw.astype(np.float64)  # a face index 1.5 must not become 1
+        bad = np.flatnonzero(~(np.isfinite(as_float) & (as_float == np.round(as_float))))
+        if bad.size:
+            raise ApolloDataError(
+                f"{path}: field 'faces' must hold integer vertex indices, got {as_float.reshape(-1)[bad[0]]} "
+                f"(face {bad[0] // 3})"
+            )
     if one_based:
         f = f - 1
     lo, hi = int(f.min()), int(f.max())
@@ -129,14 +140,12 @@ def load_car_model(path: str | Path) -> CarModel:
 
 def save_car_model(model: CarModel, path: str | Path) -> None:
     """Write a model in ApolloCar3D JSON format (1-based faces)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     doc = {
         "car_type": model.car_type,
         "vertices": np.round(model.vertices, 6).tolist(),
         "faces": (np.asarray(model.faces) + 1).tolist(),
     }
-    path.write_text(json.dumps(doc, separators=(",", ":")))
+    write_json(path, doc, separators=(",", ":"))
 
 
 # ----------------------------------------------------------------------------------------------- poses
@@ -152,6 +161,16 @@ class CarPose:
     visible_rate: float | None = None
 
 
+def _optional_number(entry: dict, key: str, where: str) -> float | None:
+    """``entry[key]`` as a finite float >= 0 (None when absent); raises naming ``where`` and the field."""
+    value = entry.get(key)
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or value < 0:
+        raise ApolloDataError(f"{where}: field {key!r} must be a finite number >= 0, got {value!r}")
+    return float(value)
+
+
 def parse_car_poses(data, source: str) -> list[CarPose]:
     if not isinstance(data, list):
         raise ApolloDataError(f"{source}: expected a JSON list of cars")
@@ -162,10 +181,10 @@ def parse_car_poses(data, source: str) -> list[CarPose]:
             raise ApolloDataError(f"{where}: expected an object")
         if "car_id" not in entry:
             raise ApolloDataError(f"{where}: missing field 'car_id'")
-        try:
-            car_id = int(entry["car_id"])
-        except (TypeError, ValueError):
-            raise ApolloDataError(f"{where}: field 'car_id' must be an integer, got {entry['car_id']!r}") from None
+        car_id = entry["car_id"]
+        if isinstance(car_id, bool) or not isinstance(car_id, int | float) or not float(car_id).is_integer():
+            raise ApolloDataError(f"{where}: field 'car_id' must be an integer, got {car_id!r}")
+        car_id = int(car_id)
         try:
             pose = np.asarray(entry.get("pose"), dtype=np.float64).reshape(-1)
         except (TypeError, ValueError):
@@ -174,16 +193,8 @@ def parse_car_poses(data, source: str) -> list[CarPose]:
             raise ApolloDataError(f"{where}: field 'pose' must be 6 numbers, got {pose.size}")
         if not np.all(np.isfinite(pose)):
             raise ApolloDataError(f"{where}: field 'pose' contains NaN or inf: {pose.tolist()}")
-        area = entry.get("area")
-        vis = entry.get("visible_rate")
-        cars.append(
-            CarPose(
-                car_id=car_id,
-                pose=pose,
-                area=None if area is None else float(area),
-                visible_rate=None if vis is None else float(vis),
-            )
-        )
+        area, vis = (_optional_number(entry, key, where) for key in ("area", "visible_rate"))
+        cars.append(CarPose(car_id=car_id, pose=pose, area=area, visible_rate=vis))
     return cars
 
 
@@ -200,8 +211,6 @@ def load_car_poses(path: str | Path) -> list[CarPose]:
 
 
 def save_car_poses(cars: list[CarPose], path: str | Path) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     doc = []
     for c in cars:
         d = {"car_id": int(c.car_id), "pose": [float(x) for x in c.pose]}
@@ -210,19 +219,19 @@ def save_car_poses(cars: list[CarPose], path: str | Path) -> None:
         if c.visible_rate is not None:
             d["visible_rate"] = float(c.visible_rate)
         doc.append(d)
-    path.write_text(json.dumps(doc, indent=1))
+    write_json(path, doc, indent=1)
 
 
 # ---------------------------------------------------------------------------------------------- images
 
 
 def read_image(path: str | Path) -> np.ndarray:
-    """(H, W, 3) uint8 RGB; raises :class:`ApolloDataError` naming the file when it can't be decoded."""
-    path = Path(path)
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise ApolloDataError(f"{path}: unreadable image (missing or not a decodable image file)")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    """(H, W, 3) uint8 RGB through the strict reader :func:`augment.io.read_image`; raises
+    :class:`ApolloDataError` naming the file when it is missing, truncated, corrupt or undecodable."""
+    try:
+        return strict_read_image(path)
+    except ImageReadError as e:
+        raise ApolloDataError(str(e)) from None
 
 
 def read_keypoints(path: str | Path) -> np.ndarray:
@@ -321,17 +330,36 @@ def _model_table(root: Path) -> dict[int, str]:
     return {i: name for i, (name, _) in APOLLO_CAR_MODELS.items()}
 
 
+def checked_intrinsics(path: Path, fx, fy, cx, cy) -> np.ndarray:
+    """(3, 3) K after checking the values read from ``path``: focal lengths finite and > 0 (a zero or
+    infinite focal length makes K singular, which would fail deep in the rasteriser), principal point
+    finite."""
+    for key, value in (("fx", fx), ("fy", fy)):
+        if not (math.isfinite(value) and value > 0):
+            raise ApolloDataError(f"{path}: focal length {key} must be a finite number > 0 (pixels), got {value}")
+    for key, value in (("cx", cx), ("cy", cy)):
+        if not math.isfinite(value):
+            raise ApolloDataError(f"{path}: principal point {key} must be a finite number (pixels), got {value}")
+    return intrinsics(fx, fy, cx, cy)
+
+
 def _read_camera_dir(camera_dir: Path, name: str) -> tuple[np.ndarray, tuple[int, int]] | None:
     """Intrinsics from ``camera/<name>.cam`` (``fx fy cx cy`` and optionally the image ``width height``
     they belong to; the ApolloCar3D size otherwise)."""
     for cand in (camera_dir / f"{name}.cam", camera_dir / f"{name}.txt"):
         if cand.is_file():
-            nums = [float(x) for x in re.findall(r"[-+]?\d+\.?\d*(?:[eE][-+]?\d+)?", cand.read_text())]
+            nums = [float(x) for x in re.findall(_NUMBER, cand.read_text(), re.IGNORECASE)]
             if len(nums) in (4, 6):
                 size = (int(nums[4]), int(nums[5])) if len(nums) == 6 else APOLLO_IMAGE_SIZE
-                return intrinsics(*nums[:4]), size
+                if len(nums) == 6 and not all(v > 0 and v == int(v) for v in nums[4:]):
+                    raise ApolloDataError(f"{cand}: image width/height must be positive integers, got {nums[4:]}")
+                return checked_intrinsics(cand, *nums[:4]), size
             raise ApolloDataError(f"{cand}: expected numbers 'fx fy cx cy [width height]', got {len(nums)}")
     return None
+
+
+#: A number in a camera file, including ``inf`` and ``nan`` so that they are refused rather than skipped.
+_NUMBER = r"[-+]?(?:(?<![a-z])(?:inf(?:inity)?|nan)(?![a-z])|\d+\.?\d*(?:[eE][-+]?\d+)?|\.\d+(?:[eE][-+]?\d+)?)"
 
 
 class ApolloCar3DTree:
@@ -511,13 +539,13 @@ def read_kaggle_intrinsics(path: Path) -> np.ndarray:
     """``camera_intrinsic.txt`` with lines like ``fx = 2304.5479;`` -> (3, 3) K."""
     vals = {}
     for line in path.read_text().splitlines():
-        m = re.match(r"\s*(fx|fy|cx|cy)\s*=\s*([-+0-9.eE]+)", line)
+        m = re.match(r"\s*(fx|fy|cx|cy)\s*=\s*(" + _NUMBER + ")", line, re.IGNORECASE)
         if m:
             vals[m.group(1)] = float(m.group(2))
     missing = [k for k in ("fx", "fy", "cx", "cy") if k not in vals]
     if missing:
         raise ApolloDataError(f"{path}: missing {', '.join(missing)} (expected lines like 'fx = 2304.5479;')")
-    return intrinsics(vals["fx"], vals["fy"], vals["cx"], vals["cy"])
+    return checked_intrinsics(path, vals["fx"], vals["fy"], vals["cx"], vals["cy"])
 
 
 class KagglePKUTree(ApolloCar3DTree):

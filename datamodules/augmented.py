@@ -10,6 +10,7 @@ whatever the number of workers, because nothing depends on which worker runs it 
 from __future__ import annotations
 
 import logging
+import time
 from collections import Counter
 from pathlib import Path
 
@@ -21,6 +22,8 @@ from augment.camera import scale_intrinsics
 from augment.edit.edit import edit_scene
 from augment.edit.sampler import EditConfig
 from augment.edit.scene import Scene, SceneCar
+from augment.io import ImageReadError
+from augment.io import read_image as strict_read_image
 from augment.parts import PartAnnotationError, load_parts
 from augment.vocab import CATEGORY_CAR, CATEGORY_CAR_UNCOMMON, CATEGORY_PERSON
 from datamodules.apollocar3d import ApolloCar3DTree, ApolloDataError
@@ -33,6 +36,36 @@ log = logging.getLogger(__name__)
 #: stopping training. Other exceptions are bugs and propagate.
 SAMPLE_ERRORS = (ApolloDataError, PartAnnotationError, cv2.error, OSError)
 
+#: Stages of a training sample, in order, as :meth:`AugmentedDataset.sample` times them (``tensors`` and
+#: ``collate`` are timed by their callers): read + decode, resize to the training size, scene set-up (cars,
+#: models, parts), render (the z-buffer of every car, which the labels of unedited cars need too, and the
+#: opened parts' re-renders), edit (part motion, invisible regions, lamps), people (VHI), labels of every car
+#: (visibility for the sampler, masks, boxes, states), transform (flip), tensors, collate.
+PIPELINE_STAGES = ("read", "resize", "setup", "render", "edit", "people", "labels", "transform", "tensors", "collate")
+
+#: OpenCV's reduced decodes: a JPEG scaled by 1/f inside its DCT (several times faster than a full decode),
+#: ``ceil(W / f) x ceil(H / f)`` pixels.
+REDUCED_COLOR = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
+
+
+def decode_reduction(stored: tuple[int, int], size: tuple[int, int] | None) -> int:
+    """The largest factor f of ``REDUCED_COLOR`` (1 if none) whose decode of a ``stored`` (W, H) image still
+    has at least ``size`` (W, H) pixels, so the resize to ``size`` only ever shrinks."""
+    if size is None:
+        return 1
+    for f in sorted(REDUCED_COLOR, reverse=True):
+        if -(-stored[0] // f) >= size[0] and -(-stored[1] // f) >= size[1]:
+            return f
+    return 1
+
+
+def _tock(timings: dict | None, stage: str, t0: float) -> float:
+    """Add the milliseconds since ``t0`` to ``timings[stage]`` (when timings are kept); returns now."""
+    t = time.perf_counter()
+    if timings is not None:
+        timings[stage] = timings.get(stage, 0.0) + (t - t0) * 1e3
+    return t
+
 
 class ApolloSceneSource:
     """Scenes from an ApolloCar3D-format tree, resized to the training size, cars with their parts.
@@ -44,6 +77,9 @@ class ApolloSceneSource:
             an annotation is still labelled but never edited.
         size: ``(width, height)`` the image (and K) is resized to before editing; None keeps it.
         max_images: use only the first N images (training-set size ablations).
+        reduced_decode: decode JPEGs at 1/2, 1/4 or 1/8 (:func:`decode_reduction`) when the training size
+            allows, then resize. Labels are rendered from the poses with the same K, so they are identical
+            either way; pixels differ by the two downsampling filters (a few grey levels).
     """
 
     def __init__(
@@ -53,8 +89,10 @@ class ApolloSceneSource:
         parts_dir: str | Path | None = None,
         size: tuple[int, int] | list[int] | None = None,
         max_images: int | None = None,
+        reduced_decode: bool = True,
     ):
         self.tree = ApolloCar3DTree(root, split)
+        self.reduced_decode = bool(reduced_decode)
         self.parts_dir = Path(parts_dir) if parts_dir else Path(root) / "parts"
         self.size = None if size is None else (int(size[0]), int(size[1]))
         self.max_images = max_images
@@ -94,18 +132,38 @@ class ApolloSceneSource:
         """The image file of sample ``index`` (for messages)."""
         return str(self.tree[index].image_path)
 
-    def scene(self, index: int) -> Scene:
-        s = self.tree[index]
+    def _load_image(self, s) -> tuple[np.ndarray, tuple[int, int]]:
+        """The image, reduced when the training size allows, and the (W, H) it is stored at. The stored
+        size is known without a full decode only when it is the K size (the dataset's native images):
+        a reduced decode of another size is thrown away and the image decoded in full."""
+        f = decode_reduction(tuple(s.K_size), self.size) if self.reduced_decode else 1
+        if f > 1:
+            try:
+                image = strict_read_image(s.image_path, flags=REDUCED_COLOR[f])
+            except ImageReadError as e:
+                raise ApolloDataError(str(e)) from None
+            if image.shape[:2] == (-(-s.K_size[1] // f), -(-s.K_size[0] // f)):
+                return image, (int(s.K_size[0]), int(s.K_size[1]))
         image = self.tree.load_image(s)
-        H, W = image.shape[:2]
+        return image, (int(image.shape[1]), int(image.shape[0]))
+
+    def scene(self, index: int, timings: dict | None = None) -> Scene:
+        """The scene of ``index`` at the training size. ``timings``: a dict that gets the milliseconds of
+        ``read`` (read + decode), ``resize`` and ``setup`` (the cars with their models and parts) added."""
+        t = time.perf_counter()
+        s = self.tree[index]
+        image, (W, H) = self._load_image(s)
+        ignore = self.tree.load_ignore_mask(s)
+        t = _tock(timings, "read", t)
         # The tree's K belongs to its native image size: follow the stored image, then the training size.
         K = scale_intrinsics(s.K, s.K_size, (W, H)) if tuple(s.K_size) != (W, H) else s.K
-        ignore = self.tree.load_ignore_mask(s)
         if self.size is not None and self.size != (W, H):
             K = scale_intrinsics(K, (W, H), self.size)
+        if self.size is not None and self.size != image.shape[1::-1]:
             image = cv2.resize(image, self.size, interpolation=cv2.INTER_AREA)
-            if ignore is not None:
-                ignore = cv2.resize(ignore.astype(np.uint8), self.size, interpolation=cv2.INTER_NEAREST) > 0
+        if self.size is not None and ignore is not None and self.size != ignore.shape[1::-1]:
+            ignore = cv2.resize(ignore.astype(np.uint8), self.size, interpolation=cv2.INTER_NEAREST) > 0
+        t = _tock(timings, "resize", t)
         cars = []
         for c in s.cars:
             m = self.tree.model(c.car_id)
@@ -121,6 +179,7 @@ class ApolloSceneSource:
                     area=0.0 if c.area is None else c.area,
                 )
             )
+        _tock(timings, "setup", t)
         return Scene(image=image, K=K, cars=cars, ignore_mask=ignore, image_id=s.image_id)
 
 
@@ -166,11 +225,24 @@ class AugmentedDataset(torch.utils.data.Dataset):
     def rng(self, epoch: int, index: int) -> np.random.Generator:
         return np.random.default_rng(np.random.SeedSequence([self.seed, int(epoch), int(index)]))
 
-    def sample(self, epoch: int, index: int) -> Sample:
-        """The augmented :class:`Sample` (numpy) of ``(epoch, index)``, before tensor conversion."""
+    def sample(self, epoch: int, index: int, timings: dict | None = None) -> Sample:
+        """The augmented :class:`Sample` (numpy) of ``(epoch, index)``, before tensor conversion.
+
+        ``timings``: a dict that gets the milliseconds of each stage added (``PIPELINE_STAGES`` up to
+        ``transform``; the benchmark ``vusnet-bench pipeline`` reads them). Timing changes no output.
+        """
         rng = self.rng(epoch, index)
-        scene = self.source.scene(index)
+        scene = self.source.scene(index) if timings is None else self.source.scene(index, timings=timings)
+        t = time.perf_counter()
         result = edit_scene(scene, rng, self.edit, edits=[] if self.edit is None else None)
+        t = time.perf_counter()
+        if timings is not None:
+            et = result.timings
+            edit_ms = sum(v for k, v in et.items() if k not in ("render", "human", "labels"))
+            timings["render"] = timings.get("render", 0.0) + et.get("render", 0.0)
+            timings["edit"] = timings.get("edit", 0.0) + edit_ms
+            timings["people"] = timings.get("people", 0.0) + et.get("human", 0.0)
+            timings["labels"] = timings.get("labels", 0.0) + et.get("labels", 0.0)
         instances = []
         position: dict[int, int] = {}  # car index in the scene -> position in ``instances``
         for lab in result.labels:
@@ -217,8 +289,10 @@ class AugmentedDataset(torch.utils.data.Dataset):
             ignore=scene.ignore_mask,
             meta={"K": scene.K, "epoch": int(epoch), "edit_stats": dict(result.stats)},
         )
+        t = _tock(timings, "labels", t)
         if self.transform is not None:
             sample = self.transform(sample, rng)
+        _tock(timings, "transform", t)
         return sample
 
     def __getitem__(self, key):
@@ -337,7 +411,11 @@ class LabelledDataset(torch.utils.data.Dataset):
             for inst in sample.instances:
                 inst.category_id = self.category_map.get(inst.category_id, -1)
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, int(epoch), int(index)]))
-        return to_tensors(self.transform(sample, rng), keep_categories=self.keep_categories)
+        skipped = sample.meta.get("skipped") if isinstance(sample.meta, dict) else None
+        image, target = to_tensors(self.transform(sample, rng), keep_categories=self.keep_categories)
+        if skipped:  # images the dataset skipped on the way (summed per epoch by the LightningModule)
+            target["sample_stats"] = {f"skipped/{k}": int(v) for k, v in skipped.items()}
+        return image, target
 
 
 #: Validation/test wrapper: no flips.
@@ -372,14 +450,15 @@ def synthetic_test_set(world: dict, size=None, cache_root: str | Path | None = N
     from datamodules.vus_coco import VUSCocoDataset
 
     root = synthetic_world(world, cache_root)
-    return EvalDataset(VUSCocoDataset(root / "vus_test.json"), size=size)
+    return EvalDataset(VUSCocoDataset(root / "vus_test.json", strict=True), size=size)
 
 
 def vus_coco_set(ann_file: str | Path, image_root: str | Path | None = None, size=None):
-    """A VUS-format (or authors' release format) COCO file as an :class:`EvalDataset`."""
+    """A VUS-format (or authors' release format) COCO file as an :class:`EvalDataset`; ground truth is
+    checked in full when it loads (``strict``): a malformed file is refused before any metric runs."""
     from datamodules.vus_coco import VUSCocoDataset
 
-    return EvalDataset(VUSCocoDataset(ann_file, image_root), size=size)
+    return EvalDataset(VUSCocoDataset(ann_file, image_root, strict=True), size=size)
 
 
 def coco_set(
