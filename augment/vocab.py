@@ -51,6 +51,15 @@ MOVABLE_PARTS: tuple[str, ...] = ("bonnet", "trunk", "door_fl", "door_fr", "door
 SEMANTIC_PARTS: tuple[str, ...] = ("headlight_left", "headlight_right", "taillight_left", "taillight_right")
 PART_NAMES: tuple[str, ...] = MOVABLE_PARTS + SEMANTIC_PARTS
 
+#: Left/right part pairs, swapped by a horizontal image flip (as the state items are).
+PART_FLIP_PAIRS: tuple[tuple[str, str], ...] = (
+    ("door_fl", "door_fr"),
+    ("door_bl", "door_br"),
+    ("headlight_left", "headlight_right"),
+    ("taillight_left", "taillight_right"),
+)
+PART_FLIP = {**dict(PART_FLIP_PAIRS), **{b: a for a, b in PART_FLIP_PAIRS}}
+
 #: The state item set when a movable part is opened.
 PART_OPEN_STATE = {
     "bonnet": "bonnet_lifted",

@@ -445,20 +445,28 @@ class SyntheticSceneSource(ApolloSceneSource):
         super().__init__(root, split=split, parts_dir=root / "parts", size=size, max_images=max_images)
 
 
-def synthetic_test_set(world: dict, size=None, cache_root: str | Path | None = None):
-    """The synthetic world's VUS-format test split (3D-rendered uncommon states) as an :class:`EvalDataset`."""
+def synthetic_test_set(
+    world: dict, size=None, cache_root: str | Path | None = None, keep_categories=(CATEGORY_CAR, CATEGORY_CAR_UNCOMMON)
+):
+    """The synthetic world's VUS-format test split (3D-rendered uncommon states) as an :class:`EvalDataset`
+    (``keep_categories`` with person: its people, keypoints and interactions too, for VHI evaluation)."""
     from datamodules.vus_coco import VUSCocoDataset
 
     root = synthetic_world(world, cache_root)
-    return EvalDataset(VUSCocoDataset(root / "vus_test.json", strict=True), size=size)
+    return EvalDataset(VUSCocoDataset(root / "vus_test.json", strict=True), size=size, keep_categories=keep_categories)
 
 
-def vus_coco_set(ann_file: str | Path, image_root: str | Path | None = None, size=None):
+def vus_coco_set(
+    ann_file: str | Path,
+    image_root: str | Path | None = None,
+    size=None,
+    keep_categories=(CATEGORY_CAR, CATEGORY_CAR_UNCOMMON),
+):
     """A VUS-format (or authors' release format) COCO file as an :class:`EvalDataset`; ground truth is
     checked in full when it loads (``strict``): a malformed file is refused before any metric runs."""
     from datamodules.vus_coco import VUSCocoDataset
 
-    return EvalDataset(VUSCocoDataset(ann_file, image_root, strict=True), size=size)
+    return EvalDataset(VUSCocoDataset(ann_file, image_root, strict=True), size=size, keep_categories=keep_categories)
 
 
 def coco_set(

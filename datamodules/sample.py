@@ -11,7 +11,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from augment.masks import bbox_from_mask
-from augment.vocab import NUM_STATES
+from augment.vocab import CATEGORY_PERSON, INTERACTION_LABELS, MOVABLE_PARTS, NUM_STATES
+
+#: COCO-17 keypoints per person.
+NUM_KEYPOINTS = 17
 
 
 @dataclass
@@ -59,22 +62,50 @@ def box_from_mask(mask: np.ndarray) -> np.ndarray:
     return np.array([x, y, x + w, y + h], dtype=np.float32)
 
 
+def interaction_rows(sample: Sample, kept: list[int]) -> np.ndarray:
+    """(M, 4) int64 ``[person, vehicle, label, part]`` rows of the sample's interaction records, indexed
+    into the kept instances (``kept``: sample positions of the target's instances, in order).
+
+    A person's ``extra["interaction"]`` names its vehicle by position in the sample (``vehicle_index``, the
+    augmented data) or by annotation id (``vehicle``, VUS-format COCO, matched to the instances'
+    ``extra["id"]``); ``label`` and ``part`` index ``INTERACTION_LABELS`` and ``MOVABLE_PARTS``. A record
+    whose person or vehicle is not kept, or whose label or part is not in the vocabulary, is left out.
+    """
+    row_of = {pos: row for row, pos in enumerate(kept)}
+    by_id = {inst.extra["id"]: pos for pos, inst in enumerate(sample.instances) if "id" in inst.extra}
+    rows = []
+    for pos in kept:
+        rec = sample.instances[pos].extra.get("interaction")
+        if not rec:
+            continue
+        vehicle = rec.get("vehicle_index")
+        vehicle = by_id.get(rec.get("vehicle")) if vehicle is None else int(vehicle)
+        if vehicle not in row_of or rec.get("label") not in INTERACTION_LABELS or rec.get("part") not in MOVABLE_PARTS:
+            continue
+        label, part = INTERACTION_LABELS.index(rec["label"]), MOVABLE_PARTS.index(rec["part"])
+        rows.append([row_of[pos], row_of[vehicle], label, part])
+    return np.asarray(rows, dtype=np.int64).reshape(-1, 4)
+
+
 def to_tensors(sample: Sample, keep_categories: tuple[int, ...] | None = None, min_area: int = 1):
     """``(image (3, H, W) float32 in [0, 1], target dict)`` for torchvision-style detectors.
 
     Target keys: ``boxes`` (N, 4) float32 xyxy, ``labels`` (N,) int64, ``masks`` (N, H, W) uint8,
     ``part_masks`` (N, H, W) uint8, ``states`` (N, 12) float32, ``image_id`` int64. Instances with fewer
     than ``min_area`` mask pixels (e.g. cut away by a crop) and categories not in ``keep_categories`` are
-    dropped.
+    dropped. When people are kept (``keep_categories`` None or with ``CATEGORY_PERSON``) the target also
+    has ``keypoints`` (N, 17, 3) float32 COCO ``x, y, v`` (zeros for instances without keypoints) and
+    ``interactions`` (M, 4) int64 (:func:`interaction_rows`).
     """
     import torch
 
     H, W = sample.image.shape[:2]
-    keep = [
-        inst
-        for inst in sample.instances
+    kept = [
+        pos
+        for pos, inst in enumerate(sample.instances)
         if (keep_categories is None or inst.category_id in keep_categories) and int(inst.mask.sum()) >= min_area
     ]
+    keep = [sample.instances[pos] for pos in kept]
     n = len(keep)
     masks = np.zeros((n, H, W), dtype=np.uint8)
     parts = np.zeros((n, H, W), dtype=np.uint8)
@@ -94,6 +125,13 @@ def to_tensors(sample: Sample, keep_categories: tuple[int, ...] | None = None, m
         ),
         "image_id": torch.tensor(int(sample.image_id), dtype=torch.int64),
     }
+    if keep_categories is None or CATEGORY_PERSON in keep_categories:
+        keypoints = np.zeros((n, NUM_KEYPOINTS, 3), dtype=np.float32)
+        for i, inst in enumerate(keep):
+            if inst.keypoints is not None:
+                keypoints[i] = np.asarray(inst.keypoints, dtype=np.float32).reshape(NUM_KEYPOINTS, 3)
+        target["keypoints"] = torch.from_numpy(keypoints)
+        target["interactions"] = torch.from_numpy(interaction_rows(sample, kept))
     image = torch.from_numpy(np.ascontiguousarray(sample.image.transpose(2, 0, 1))).float().div_(255.0)
     return image, target
 

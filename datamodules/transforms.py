@@ -13,7 +13,7 @@ from dataclasses import replace
 import cv2
 import numpy as np
 
-from augment.vocab import state_flip_permutation
+from augment.vocab import PART_FLIP, state_flip_permutation
 from datamodules.sample import Sample, box_from_mask
 
 _FLIP_PERM = np.asarray(state_flip_permutation())
@@ -55,8 +55,18 @@ def resize(sample: Sample, size: tuple[int, int]) -> Sample:
     return replace(sample, image=image, instances=instances, ignore=_resize_mask(sample.ignore, size), meta=meta)
 
 
+def _flip_extra(extra: dict) -> dict:
+    """An interaction record names the car's own part: the mirrored car's ``door_fl`` is the original's
+    ``door_fr`` (``augment.vocab.PART_FLIP``)."""
+    rec = extra.get("interaction")
+    if not rec or rec.get("part") not in PART_FLIP:
+        return extra
+    return {**extra, "interaction": {**rec, "part": PART_FLIP[rec["part"]]}}
+
+
 def hflip(sample: Sample) -> Sample:
-    """Mirror left-right: masks, boxes, keypoints (with COCO left/right swap) and state items."""
+    """Mirror left-right: masks, boxes, keypoints (with COCO left/right swap), state items and the parts
+    of interaction records."""
     W = sample.image.shape[1]
     instances = []
     for inst in sample.instances:
@@ -74,6 +84,7 @@ def hflip(sample: Sample) -> Sample:
                 part_mask=None if inst.part_mask is None else inst.part_mask[:, ::-1].copy(),
                 states=np.asarray(inst.states)[_FLIP_PERM].copy(),
                 keypoints=kp,
+                extra=_flip_extra(inst.extra),
             )
         )
     meta = dict(sample.meta)
