@@ -1,0 +1,343 @@
+"""``vusnet-bench pipeline``: training samples per second per DataLoader worker, per stage, at the real resolution.
+
+The source is an ApolloCar3D-format tree at ApolloCar3D's 3384 x 2710 with JPEG images: ``root=`` (e.g. the
+real dataset; ``split=``), or by default a synthetic world written once at that resolution with about
+``cars`` cars per image (``outputs/cache/bench_pipeline``; building it takes ~25 s per image). Each sample
+goes the way of a training sample (:class:`datamodules.augmented.AugmentedDataset`): read + decode, resize
+to the training size, scene set-up, render (z-buffer of every car), edit, people (``augment=vus_vhi``),
+labels of every car, transform, tensors, collate (``datamodules.augmented.PIPELINE_STAGES``); edits are
+made at the training size (as ``data=synthetic`` does; ``data=apollocar3d`` edits at 1692x1355 and resizes).
+
+Measured, for each training size and augment config, in this process with one torch and one OpenCV thread
+(= one worker core): ``passes`` timed passes over ``epochs`` epochs of the tree (a new edit draw per
+epoch), after one untimed warm-up pass (numba compilation, model caches: what persistent workers keep).
+Throughput = samples / wall time of a pass (median over passes); stage times = mean per sample within a
+pass (median over passes). ``compare_decode=true`` also runs the full-resolution decode
+(``reduced_decode=false``) in the same run and checks that both give identical labels. ``workers=1,2``
+then times a DataLoader (``datamodules.datamodule.WorkerLoader``, batch ``batch_size``) with that many
+worker processes over the same samples (wall time of a second pass; persistent workers), for the scaling.
+
+Options (``key=value``): ``root``, ``split`` (train), ``images`` (8), ``cars`` (10), ``sizes``
+(``1333x1068,846x677``), ``augments`` (``none,vus,vus_vhi``), ``epochs`` (2), ``passes`` (3), ``workers``
+(``1,2``; empty: none), ``batch_size`` (2), ``compare_decode`` (true), ``seed`` (0), ``out`` (JSON).
+:func:`run` takes the same as keyword arguments and returns the result dict.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from vusnet.bench.common import median, parse_kv, print_table, write_json
+from vusnet.paths import CONF_DIR, OUTPUTS_DIR
+
+#: ApolloCar3D's image size (W, H).
+REAL_SIZE = (3384, 2710)
+#: The GPU figure the throughput is compared with (images/s a data pipeline must sustain).
+GPU_REFERENCE = {
+    "images_per_s": 16 / 0.261,
+    "per_gpu_images_per_s": 2 / 0.261,
+    "source": (
+        "detectron2 MODEL_ZOO.md, COCO Mask R-CNN R50-FPN 1x (mask_rcnn_R_50_FPN_1x): train time 0.261 s/iter "
+        "at 16 images/iter (IMS_PER_BATCH, Base-RCNN-FPN.yaml) on 8 V100 = 61 images/s, 7.7 per V100 "
+        "(COCO images resized to short side 640-800, max 1333)"
+    ),
+}
+
+
+def augment_edit(name: str) -> dict | None:
+    """The ``edit`` settings of ``conf/augment/<name>.yaml`` with its ``defaults`` applied (None: no edits)."""
+    from omegaconf import OmegaConf
+
+    path = CONF_DIR / "augment" / f"{name}.yaml"
+    if not path.is_file():
+        raise SystemExit(f"augments: no config {path}")
+    cfg = OmegaConf.load(path)
+    merged = OmegaConf.create({})
+    for item in cfg.get("defaults", []):
+        if item != "_self_":
+            base = augment_edit(str(item))
+            merged = OmegaConf.merge(merged, {"edit": base})
+    own = {k: v for k, v in cfg.items() if k != "defaults"}
+    merged = OmegaConf.merge(merged, own)
+    edit = OmegaConf.to_container(merged).get("edit")
+    return None if edit is None else dict(edit)
+
+
+def bench_world(images: int, cars: int, seed: int = 0, cache_root: Path | None = None) -> Path:
+    """A synthetic ApolloCar3D-format tree at 3384 x 2710 (JPEG, quality 95), ``cars`` +- 1 cars per image,
+    every image in the train split; built once and cached."""
+    from datamodules.synthetic import ensure_world
+
+    settings = {
+        "num_images": int(images),
+        "num_test_images": 0,
+        "resolution": REAL_SIZE,
+        "cars_per_image": (max(1, cars - 1), cars + 1),
+        "val_fraction": 0.0,
+        "seed": int(seed),
+        "workers": 1,
+    }
+    return Path(ensure_world(settings, cache_root=cache_root or OUTPUTS_DIR / "cache" / "bench_pipeline"))
+
+
+def make_dataset(root, split: str, size, augment: str, seed: int = 0, reduced_decode: bool = True):
+    """The training dataset of one configuration: edits at ``size``, no flips (the paper's setting)."""
+    from datamodules.augmented import ApolloSceneSource, AugmentedDataset
+    from datamodules.transforms import TrainTransform
+
+    source = ApolloSceneSource(root, split=split, size=size, reduced_decode=reduced_decode)
+    return AugmentedDataset(source, edit=augment_edit(augment), seed=seed, transform=TrainTransform(size=size))
+
+
+def _keys(dataset, epochs: int) -> list[tuple[int, int]]:
+    return [(e, i) for e in range(1, epochs + 1) for i in range(len(dataset))]
+
+
+def _one_pass(dataset, keys, batch_size: int) -> tuple[float, dict[str, float], list]:
+    """Wall ms of the pass, mean ms per sample of each stage, and the (image, target) pairs."""
+    from datamodules.augmented import PIPELINE_STAGES
+    from datamodules.sample import collate, to_tensors
+
+    sums = dict.fromkeys(PIPELINE_STAGES, 0.0)
+    items = []
+    t_pass = time.perf_counter()
+    batch = []
+    for key in keys:
+        sample = dataset.sample(*key, timings=sums)
+        t = time.perf_counter()
+        items.append(to_tensors(sample, keep_categories=dataset.keep_categories))
+        sums["tensors"] += (time.perf_counter() - t) * 1e3
+        batch.append(items[-1])
+        if len(batch) == batch_size:
+            t = time.perf_counter()
+            collate(batch)
+            sums["collate"] += (time.perf_counter() - t) * 1e3
+            batch = []
+    wall = (time.perf_counter() - t_pass) * 1e3
+    return wall, {k: v / len(keys) for k, v in sums.items()}, items
+
+
+def _labels(items) -> list:
+    """Everything but the pixels of a pass's samples, for comparing two decodes."""
+    out = []
+    for _, t in items:
+        out.append({k: v.numpy().tobytes() for k, v in t.items() if hasattr(v, "numpy")})
+    return out
+
+
+def time_config(dataset, keys, passes: int, batch_size: int) -> dict:
+    """One core: warm-up pass, then ``passes`` timed passes (see the module docstring)."""
+    _one_pass(dataset, keys[: len(dataset)], batch_size)
+    walls, stages, items = [], [], None
+    for _ in range(passes):
+        wall, st, items = _one_pass(dataset, keys, batch_size)
+        walls.append(wall)
+        stages.append(st)
+    n = len(keys)
+    rates = [1e3 * n / w for w in walls]
+    cars = [int((t["labels"] > 0).sum()) for _, t in items]
+    edited = [int((t["labels"] == 2).sum()) for _, t in items]
+    return {
+        "samples": n,
+        "samples_per_s": median(rates),
+        "samples_per_s_all": rates,
+        "ms_per_sample": median([w / n for w in walls]),
+        "stages_ms": {k: median([s[k] for s in stages]) for k in stages[0]},
+        "cars_per_sample": float(np.mean(cars)),
+        "uncommon_per_sample": float(np.mean(edited)),
+        "_items": items,
+    }
+
+
+def time_workers(dataset, keys, workers: int, batch_size: int) -> dict:
+    """Samples/s of a DataLoader with ``workers`` processes (second pass; the first warms them up)."""
+    import torch
+
+    from datamodules.datamodule import WorkerLoader, _worker_init
+    from datamodules.sample import collate
+
+    loader = WorkerLoader(
+        dataset,
+        batch_size=batch_size,
+        sampler=keys,
+        num_workers=workers,
+        collate_fn=collate,
+        persistent_workers=True,
+        worker_init_fn=_worker_init,
+    )
+    rates = []
+    for p in range(2):
+        t = time.perf_counter()
+        n = sum(len(images) for images, _ in loader)
+        if p:
+            rates.append(n / (time.perf_counter() - t))
+    del loader
+    torch.set_num_threads(1)
+    return {"workers": workers, "samples_per_s": rates[0], "samples_per_s_per_worker": rates[0] / workers}
+
+
+def _sizes(text: str) -> list[tuple[int, int]]:
+    out = []
+    for item in str(text).split(","):
+        w, _, h = item.strip().partition("x")
+        if not h:
+            raise SystemExit(f"sizes: expected WxH[,WxH...], got {text!r}")
+        out.append((int(w), int(h)))
+    return out
+
+
+def run(
+    root: str | None = None,
+    split: str = "train",
+    images: int = 8,
+    cars: int = 10,
+    sizes: str = "1333x1068,846x677",
+    augments: str = "none,vus,vus_vhi",
+    epochs: int = 2,
+    passes: int = 3,
+    workers: str = "1,2",
+    batch_size: int = 2,
+    compare_decode: bool = True,
+    seed: int = 0,
+) -> dict:
+    """The benchmark (see the module docstring); returns the result dict (what ``out=`` writes)."""
+    import cv2
+    import torch
+
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+    tree = Path(root) if root else bench_world(images, cars, seed)
+    result = {
+        "root": str(tree),
+        "split": split,
+        "stages": None,
+        "configs": [],
+        "workers": [],
+        "gpu_reference": GPU_REFERENCE,
+        "cpu_count": os.cpu_count(),
+        "load_avg_1min_start": os.getloadavg()[0],
+    }
+    from datamodules.augmented import PIPELINE_STAGES
+
+    result["stages"] = list(PIPELINE_STAGES)
+    worker_counts = [int(w) for w in str(workers).split(",") if w.strip()]
+    for size in _sizes(sizes):
+        for aug in [a.strip() for a in str(augments).split(",") if a.strip()]:
+            ds = make_dataset(tree, split, size, aug, seed)
+            keys = _keys(ds, epochs)
+            entry = {
+                "size": list(size),
+                "augment": aug,
+                "decode": "reduced",
+                **time_config(ds, keys, passes, batch_size),
+            }
+            items = entry.pop("_items")
+            print(f"{size[0]}x{size[1]} {aug}: {entry['samples_per_s']:.2f} samples/s", flush=True)
+            result["configs"].append(entry)
+            if compare_decode:
+                full = make_dataset(tree, split, size, aug, seed, reduced_decode=False)
+                ref = {
+                    "size": list(size),
+                    "augment": aug,
+                    "decode": "full",
+                    **time_config(full, keys, passes, batch_size),
+                }
+                ref_items = ref.pop("_items")
+                same = _labels(items) == _labels(ref_items)
+                diff = [float((a[0] - b[0]).abs().mean() * 255) for a, b in zip(items, ref_items, strict=True)]
+                entry["labels_identical_to_full_decode"] = same
+                entry["mean_abs_pixel_diff_to_full_decode"] = float(np.mean(diff))
+                entry["speedup_vs_full_decode"] = entry["samples_per_s"] / ref["samples_per_s"]
+                result["configs"].append(ref)
+                print(f"{size[0]}x{size[1]} {aug} (full decode): {ref['samples_per_s']:.2f} samples/s", flush=True)
+            if size == _sizes(sizes)[0] and aug == "vus":
+                for w in worker_counts:
+                    result["workers"].append(
+                        {"size": list(size), "augment": aug, **time_workers(ds, keys, w, batch_size)}
+                    )
+    result["load_avg_1min_end"] = os.getloadavg()[0]
+    return result
+
+
+def report(result: dict) -> None:
+    """Print the tables of a :func:`run` result."""
+    stages = result["stages"]
+    rows = []
+    for c in result["configs"]:
+        rows.append(
+            [f"{c['size'][0]}x{c['size'][1]}", c["augment"], c["decode"], round(c["cars_per_sample"], 1)]
+            + [c["stages_ms"][s] for s in stages]
+            + [c["ms_per_sample"], c["samples_per_s"]]
+        )
+    print(f"\nsource: {result['root']} [{result['split']}], one core (1 torch + 1 OpenCV thread), ms per sample")
+    print_table(["size", "augment", "decode", "cars", *stages, "total ms", "samples/s"], rows)
+    checks = [c for c in result["configs"] if "labels_identical_to_full_decode" in c]
+    if checks:
+        print("\nreduced vs full-resolution JPEG decode (same run):")
+        print_table(
+            ["size", "augment", "speed-up", "labels identical", "mean |pixel diff|"],
+            [
+                [
+                    f"{c['size'][0]}x{c['size'][1]}",
+                    c["augment"],
+                    c["speedup_vs_full_decode"],
+                    str(c["labels_identical_to_full_decode"]),
+                    c["mean_abs_pixel_diff_to_full_decode"],
+                ]
+                for c in checks
+            ],
+        )
+    if result["workers"]:
+        print(f"\nDataLoader scaling ({result['cpu_count']} cores on the machine):")
+        print_table(
+            ["size", "augment", "workers", "samples/s", "per worker"],
+            [
+                [
+                    f"{w['size'][0]}x{w['size'][1]}",
+                    w["augment"],
+                    w["workers"],
+                    w["samples_per_s"],
+                    w["samples_per_s_per_worker"],
+                ]
+                for w in result["workers"]
+            ],
+        )
+    g = result["gpu_reference"]
+    print(
+        f"\nGPU reference: {g['per_gpu_images_per_s']:.1f} images/s per GPU ({g['source']}); load average "
+        f"{result['load_avg_1min_start']:.1f} -> {result['load_avg_1min_end']:.1f}"
+    )
+
+
+DEFAULTS = {
+    "root": "",
+    "split": "train",
+    "images": 8,
+    "cars": 10,
+    "sizes": "1333x1068,846x677",
+    "augments": "none,vus,vus_vhi",
+    "epochs": 2,
+    "passes": 3,
+    "workers": "1,2",
+    "batch_size": 2,
+    "compare_decode": True,
+    "seed": 0,
+    "out": "",
+}
+
+
+def main(argv: list[str]) -> dict:
+    args = parse_kv(argv, DEFAULTS)
+    out = args.pop("out") or None
+    args["root"] = args["root"] or None
+    result = run(**args)
+    report(result)
+    write_json(result, "pipeline", out)
+    return result
+
+
+__all__ = ["GPU_REFERENCE", "augment_edit", "bench_world", "main", "make_dataset", "report", "run"]
