@@ -45,6 +45,8 @@ from pathlib import Path
 
 import numpy as np
 
+from augment.paths import cache_dir
+
 #: Body regions of ``vertex_region`` / ``uv_region`` (index = value).
 REGIONS: tuple[str, ...] = ("skin", "hair", "upper", "lower", "shoes", "eyes")
 REGION_INDEX = {name: i for i, name in enumerate(REGIONS)}
@@ -69,12 +71,6 @@ PHENOTYPE_RANGES = {
 }
 
 
-def _outputs_dir() -> Path:
-    # augment/ must not import vusnet (dependencies point vusnet -> augment); mirror vusnet.paths here.
-    root = Path(__file__).resolve().parents[2]
-    return Path(os.environ.get("VUSNET_OUTPUTS", root / "outputs"))
-
-
 def default_asset_path(source: str | None = None) -> Path:
     """``$VUSNET_HUMAN_ASSET``, else ``<outputs>/cache/human/<file of source>`` (:data:`BODY_ASSETS`).
 
@@ -87,11 +83,11 @@ def default_asset_path(source: str | None = None) -> Path:
     source = source or os.environ.get("VUSNET_HUMAN_BODY") or "anny"
     if source not in BODY_ASSETS:
         raise ValueError(f"body source {source!r} (VUSNET_HUMAN_BODY) unknown; expected one of {list(BODY_ASSETS)}")
-    return _outputs_dir() / "cache" / "human" / BODY_ASSETS[source]
+    return cache_dir("human") / BODY_ASSETS[source]
 
 
 def _import_anny():
-    os.environ.setdefault("ANNY_CACHE_DIR", str(_outputs_dir() / "cache" / "anny"))
+    os.environ.setdefault("ANNY_CACHE_DIR", str(cache_dir("anny")))
     try:
         import anny  # noqa: F401
         import torch  # noqa: F401

@@ -2,11 +2,10 @@
 # Launchers and sweepers (each needs its extra installed): hydra/launcher=local_parallel (joblib, the
 # `joblib` extra), hydra/launcher=slurm (submitit, `slurm`), hydra/sweeper=search (Optuna, `optuna`).
 run:
-  dir: ${paths.output_root}/runs/${now:%Y-%m-%d}/${now:%H-%M-%S}
+  dir: ${vusnet_outputs:}/runs/${now:%Y-%m-%d}/${now:%H-%M-%S}
 sweep:
-  # paths.output_root without its ${hydra:runtime.cwd}, which does not resolve before the first job starts
-  # (same folder: VUSNET_OUTPUTS, else <VUSNET_ROOT or the working directory>/outputs).
-  dir: ${oc.env:VUSNET_OUTPUTS,${oc.env:VUSNET_ROOT,.}/outputs}/multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+  # ${vusnet_outputs:} is paths.output_root (VUSNET_OUTPUTS, else <VUSNET_ROOT or the working directory>/outputs)
+  dir: ${vusnet_outputs:}/multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
   subdir: ${hydra.job.num}
 job:
   chdir: false

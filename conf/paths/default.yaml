@@ -1,6 +1,7 @@
-# Where things go. OUTPUTS overrides with VUSNET_OUTPUTS (tests use a temporary folder).
+# Where things go. VUSNET_OUTPUTS moves every output (tests use a temporary folder).
 root_dir: ${oc.env:VUSNET_ROOT,${hydra:runtime.cwd}}
-output_root: ${oc.env:VUSNET_OUTPUTS,${paths.root_dir}/outputs}
+# $VUSNET_OUTPUTS, else <$VUSNET_ROOT or the working directory>/outputs (augment.paths.output_root)
+output_root: ${vusnet_outputs:}
 cache_dir: ${paths.output_root}/cache
 shared_dir: ${oc.env:VUSNET_SHARED,${paths.root_dir}/../shared}
 output_dir: ${hydra:runtime.output_dir}

@@ -539,10 +539,10 @@ def ensure_world(settings: dict | None = None, cache_root: str | Path | None = N
     The build goes to a temporary sibling folder that is renamed into place when complete, so an
     interrupted build never leaves a half world behind and concurrent builders agree on the result.
     """
-    from vusnet.paths import OUTPUTS_DIR
+    from augment.paths import cache_dir
 
     s = WorldSettings.from_dict(dict(settings or {}))
-    root = Path(cache_root) if cache_root is not None else OUTPUTS_DIR / "cache" / "synth"
+    root = Path(cache_root) if cache_root is not None else cache_dir("synth")
     final = root / s.cache_key()
     if (final / "world.json").is_file():
         return final

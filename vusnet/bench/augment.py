@@ -44,7 +44,7 @@ import cv2
 import numpy as np
 
 from vusnet.bench.common import median, parse_kv, print_table, write_json
-from vusnet.paths import OUTPUTS_DIR, PROJECT_ROOT, SHARED_DIR
+from vusnet.paths import PROJECT_ROOT, SHARED_DIR, cache_dir
 
 FIXTURE_PARTS = PROJECT_ROOT / "tests" / "fixtures" / "parts"
 
@@ -385,7 +385,7 @@ def _parts_folder(models_dir, parts_dir) -> Path:
     for f in files:
         h.update(f.name.encode())
         h.update(f.read_bytes())
-    out = OUTPUTS_DIR / "cache" / "parts_auto" / h.hexdigest()[:16]
+    out = cache_dir("parts_auto") / h.hexdigest()[:16]
     if not out.is_dir():
         tmp = out.with_name(f"{out.name}.tmp-{os.getpid()}")
         tmp.mkdir(parents=True, exist_ok=True)

@@ -8,7 +8,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from vusnet.paths import OUTPUTS_DIR
+from vusnet.paths import output_root
 
 
 def parse_kv(argv: list[str], defaults: dict) -> dict:
@@ -58,7 +58,7 @@ def print_table(header: list[str], rows: list[list]) -> None:
 
 
 def write_json(result: dict, name: str, out: str | None = None) -> Path:
-    path = Path(out) if out else OUTPUTS_DIR / "bench" / f"{name}.json"
+    path = Path(out) if out else output_root() / "bench" / f"{name}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(result, indent=2, sort_keys=True))
     print(f"wrote {path}")

@@ -20,7 +20,7 @@ from augment.raster import Raster, rasterize
 from datamodules.apollo_models import APOLLO_CAR_MODELS
 from datamodules.apollocar3d import load_car_model, load_car_poses
 from vusnet.bench.common import parse_kv
-from vusnet.paths import OUTPUTS_DIR, SHARED_DIR
+from vusnet.paths import SHARED_DIR, output_root
 
 
 def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -85,7 +85,7 @@ def main(argv: list[str] | None = None) -> Path:
         {
             "models_dir": str(SHARED_DIR / "apollocar3d" / "car_models_json"),
             "poses_dir": str(SHARED_DIR / "apollocar3d" / "car_poses"),
-            "out": str(OUTPUTS_DIR / "poses_preview.png"),
+            "out": str(output_root() / "poses_preview.png"),
             "num": 6,
             "width": 846,
         },
