@@ -39,6 +39,9 @@ os.umask(_UMASK)
 class DiskFullError(OSError):
     """A write ran out of space; the message names the path, the bytes needed and the bytes free."""
 
+    def __str__(self) -> str:
+        return str(self.args[1]) if len(self.args) > 1 else super().__str__()
+
 
 class ImageReadError(ValueError):
     """An image file is missing, truncated or corrupt; the message names the file and the reason."""

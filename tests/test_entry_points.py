@@ -137,9 +137,9 @@ def test_predict_writes_overlays_and_json(checkpoint, tmp_path):
         tmp_path,
     )
     for i in range(2):
-        overlay = cv2.imread(str(out / f"frame{i}.png"))
+        overlay = cv2.imread(str(out / f"frame{i}.jpg.png"))
         assert overlay is not None and overlay.shape[:2] == (128, 160)
-        doc = json.loads((out / f"frame{i}.json").read_text())
+        doc = json.loads((out / f"frame{i}.jpg.json").read_text())
         assert (doc["width"], doc["height"]) == (160, 128)
         for inst in doc["instances"]:
             assert inst["category"] in ("car", "car_uncommon") and len(inst["box_xyxy"]) == 4

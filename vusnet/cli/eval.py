@@ -7,7 +7,6 @@ into the run folder.
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -21,13 +20,15 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
     import lightning as L
     from hydra.utils import instantiate
 
+    from augment.io import write_json
+    from vusnet.checkpoints import load_module
+    from vusnet.config_checks import EVAL_CHECKS, check_config
     from vusnet.lit import VUSLitModule
 
+    check_config(cfg, EVAL_CHECKS)
     ckpt = Path(cfg.ckpt_path)
-    if not ckpt.is_file():
-        raise FileNotFoundError(f"ckpt_path={ckpt}: no such checkpoint")
     L.seed_everything(cfg.seed, workers=True)
-    model = VUSLitModule.load_from_checkpoint(str(ckpt), map_location="cpu")
+    model = load_module(VUSLitModule, ckpt, map_location="cpu")
     datamodule = instantiate(cfg.data)
     trainer = instantiate(cfg.trainer)
     if cfg.split == "val":
@@ -39,7 +40,7 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
     out = Path(cfg.paths.output_dir)
     out.mkdir(parents=True, exist_ok=True)
     clean = {k: (v if isinstance(v, float) and math.isfinite(v) else None) for k, v in metrics.items()}
-    (out / "metrics.json").write_text(json.dumps(clean, indent=2, sort_keys=True))
+    write_json(out / "metrics.json", clean, indent=2, sort_keys=True)
     width = max((len(k) for k in clean), default=10)
     print(f"\n{'metric':{width}s} | value")
     print("-" * width + "-+-------")
@@ -50,8 +51,15 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
 
 
 @hydra.main(config_path=str(CONF_DIR), config_name="eval", version_base="1.3")
-def main(cfg: DictConfig) -> None:
+def _hydra_main(cfg: DictConfig) -> None:
     evaluate(cfg)
+
+
+def main() -> None:
+    from vusnet.signals import handled
+
+    with handled():
+        _hydra_main()
 
 
 if __name__ == "__main__":

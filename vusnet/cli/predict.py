@@ -1,13 +1,19 @@
 """``vusnet-predict ckpt_path=... input=FILE|DIR output=DIR``: run a checkpoint on images.
 
-Writes ``<name>.png`` overlays (common cars green, uncommon red with the dynamic-part mask in blue and
-the state text, as in the paper's Fig. 1) and ``<name>.json`` with boxes, labels, scores, states (the
-12 items by name with probabilities) and RLE masks and part masks.
+Writes ``<name>.<ext>.png`` overlays (common cars green, uncommon red with the dynamic-part mask in blue
+and the state text, as in the paper's Fig. 1) and ``<name>.<ext>.json`` with boxes, labels, scores, states
+(the 12 items by name with probabilities) and RLE masks and part masks. The input's sub-folders are
+mirrored under ``output`` and the input's extension is kept in the name, so ``a/x.jpg``, ``b/x.jpg`` and
+``a/x.png`` get results of their own.
+
+The input is never written to: an ``output`` equal to the input folder or inside it is refused. Files
+are written atomically (:mod:`augment.io`); only files actually written are counted. An image that cannot
+be read (missing, truncated, corrupt) is listed and the rest are processed; the exit status is then 1.
+A full disk stops the run with a message naming the file, the bytes needed and free.
 """
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import cv2
@@ -25,11 +31,33 @@ def list_images(path: Path) -> list[Path]:
     if path.is_file():
         return [path]
     if path.is_dir():
-        files = sorted(p for p in path.rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES)
+        files = sorted(p for p in path.rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
         if files:
             return files
         raise SystemExit(f"input={path}: no images ({', '.join(IMAGE_SUFFIXES)}) in this folder")
     raise SystemExit(f"input={path}: no such file or folder")
+
+
+def output_paths(images: list[Path], input_path: Path, out_dir: Path) -> list[tuple[Path, Path]]:
+    """``(overlay, json)`` per image: the image's path relative to the input folder, with ``.png`` /
+    ``.json`` appended to its full name (``a/x.jpg`` -> ``a/x.jpg.png``, ``a/x.jpg.json``). Raises
+    ``SystemExit`` when ``out_dir`` is the input folder or inside it, or when an output would be an input."""
+    root = input_path.resolve() if input_path.is_dir() else input_path.resolve().parent
+    out = out_dir.resolve()
+    if input_path.is_dir() and (out == root or root in out.parents):
+        raise SystemExit(
+            f"output={out_dir}: is {'the input folder' if out == root else 'inside the input folder'} "
+            f"input={input_path}; choose a folder outside it (the input is never written to)"
+        )
+    pairs = []
+    for img in images:
+        rel = img.resolve().relative_to(root)
+        pairs.append((out / rel.parent / f"{rel.name}.png", out / rel.parent / f"{rel.name}.json"))
+    inputs = {p.resolve() for p in images}
+    clash = [p for pair in pairs for p in pair if p in inputs]
+    if clash:
+        raise SystemExit(f"output={out_dir}: would overwrite the input image {clash[0]}; choose another folder")
+    return pairs
 
 
 def prediction_json(pred: dict, score_thresh: float) -> list[dict]:
@@ -58,44 +86,74 @@ def prediction_json(pred: dict, score_thresh: float) -> list[dict]:
 
 
 def predict(cfg: DictConfig) -> list[Path]:
+    """Run the checkpoint on every image of ``cfg.input``; returns the overlays written. Raises
+    ``SystemExit(1)`` after processing the rest when some images could not be read."""
     import torch
 
-    from datamodules.apollocar3d import read_image
+    from augment.io import DiskFullError, write_image, write_json
+    from datamodules.apollocar3d import ApolloDataError, read_image
+    from vusnet.checkpoints import load_module
+    from vusnet.config_checks import PREDICT_CHECKS, check_config
     from vusnet.lit import VUSLitModule
     from vusnet.visualize import draw_prediction
 
-    ckpt = Path(cfg.ckpt_path)
-    if not ckpt.is_file():
-        raise FileNotFoundError(f"ckpt_path={ckpt}: no such checkpoint")
-    model = VUSLitModule.load_from_checkpoint(str(ckpt), map_location=cfg.device).eval().to(cfg.device)
-    out_dir = Path(cfg.output)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    written = []
-    for path in list_images(Path(cfg.input)):
-        image = read_image(path)
+    check_config(cfg, PREDICT_CHECKS)
+    input_path, out_dir = Path(cfg.input), Path(cfg.output)
+    images = list_images(input_path)
+    targets = output_paths(images, input_path, out_dir)
+    model = load_module(VUSLitModule, Path(cfg.ckpt_path), map_location=cfg.device).eval().to(cfg.device)
+    overlays, jsons, bad = [], [], []
+    for path, (overlay_path, json_path) in zip(images, targets, strict=True):
+        try:
+            image = read_image(path)
+        except ApolloDataError as e:
+            bad.append(str(e))
+            print(f"skipping {e}")
+            continue
         if cfg.image_size:
             image = cv2.resize(image, tuple(int(v) for v in cfg.image_size), interpolation=cv2.INTER_AREA)
         tensor = torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1))).float().div_(255.0)
         with torch.no_grad():
             pred = {k: v.cpu() for k, v in model([tensor.to(cfg.device)])[0].items()}
-        overlay = draw_prediction(tensor, pred, cfg.score_thresh)
-        cv2.imwrite(str(out_dir / f"{path.stem}.png"), cv2.cvtColor(overlay, cv2.COLOR_RGB2BGR))
         doc = {
             "image": str(path),
             "width": image.shape[1],
             "height": image.shape[0],
             "instances": prediction_json(pred, cfg.score_thresh),
         }
-        (out_dir / f"{path.stem}.json").write_text(json.dumps(doc))
-        written.append(out_dir / f"{path.stem}.png")
+        try:
+            write_image(overlay_path, draw_prediction(tensor, pred, cfg.score_thresh))
+            overlays.append(overlay_path)
+            write_json(json_path, doc)
+            jsons.append(json_path)
+        except DiskFullError as e:
+            _summary(overlays, jsons, bad, out_dir)
+            raise SystemExit(f"stopped: {e}") from None
         print(f"{path.name}: {len(doc['instances'])} instances >= {cfg.score_thresh}")
-    print(f"wrote {len(written)} overlays and JSON files to {out_dir}")
-    return written
+    _summary(overlays, jsons, bad, out_dir)
+    if bad:
+        raise SystemExit(1)
+    return overlays
+
+
+def _summary(overlays: list[Path], jsons: list[Path], bad: list[str], out_dir: Path) -> None:
+    print(f"wrote {len(overlays)} overlays and {len(jsons)} JSON files to {out_dir}")
+    if bad:
+        print(f"{len(bad)} unreadable images (not processed):")
+        for line in bad:
+            print(f"  {line}")
 
 
 @hydra.main(config_path=str(CONF_DIR), config_name="predict", version_base="1.3")
-def main(cfg: DictConfig) -> None:
+def _hydra_main(cfg: DictConfig) -> None:
     predict(cfg)
+
+
+def main() -> None:
+    from vusnet.signals import handled
+
+    with handled():
+        _hydra_main()
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ import json
 import logging
 import math
 import os
+import signal
 import socket
 import sys
 import time
@@ -35,7 +36,10 @@ import hydra
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
+from augment.io import write_json
+from vusnet.config_checks import check_train_config
 from vusnet.paths import CONF_DIR
+from vusnet.signals import Terminated, handled, reset_deferral
 
 log = logging.getLogger(__name__)
 
@@ -72,19 +76,32 @@ def _global_rank() -> int:
 
 
 def write_status(run_dir: Path, status: str, **fields) -> None:
-    """Write ``status.json`` in a run folder (rank zero only), keeping the fields written earlier."""
+    """Write ``status.json`` in a run folder (rank zero only, atomically), keeping the fields written
+    earlier; an unreadable old file (e.g. cut short by a full disk) is replaced."""
     if _global_rank() != 0:
         return
+    from augment.io import write_json
+
     path = Path(run_dir) / STATUS_FILE
     old = {}
     if path.is_file():
         try:
             old = json.loads(path.read_text())
-        except json.JSONDecodeError:
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+            log.warning("%s: unreadable (%s); writing a new one", path, e)
+        if not isinstance(old, dict):
             old = {}
     old.update(fields, status=status, updated=time.strftime("%Y-%m-%d %H:%M:%S"))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(old, indent=2, default=str))
+    write_json(path, old, indent=2, default=str)
+
+
+def _read_status(run_dir: Path) -> dict:
+    """``status.json`` of a run folder, ``{}`` when absent or unreadable."""
+    try:
+        st = json.loads((Path(run_dir) / STATUS_FILE).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return {}
+    return st if isinstance(st, dict) else {}
 
 
 def _in_multirun() -> bool:
@@ -131,10 +148,10 @@ def _instantiate_all(group: DictConfig | None) -> list:
 
 
 def _checkpoint_step(ckpt_path: Path) -> int:
-    import torch
+    """The ``global_step`` of a checkpoint to continue from (checked by :func:`vusnet.checkpoints.read_checkpoint`)."""
+    from vusnet.checkpoints import RESUME_KEYS, read_checkpoint
 
-    ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=True, mmap=True)
-    return int(ckpt.get("global_step", 0))
+    return int(read_checkpoint(ckpt_path, require=RESUME_KEYS)["global_step"])
 
 
 def _flat_metrics(metrics: dict) -> dict[str, float]:
@@ -152,7 +169,11 @@ def train(cfg: DictConfig) -> dict[str, float]:
     """Fit, optionally test, write ``metrics.json`` in the run folder; return the metrics."""
     import lightning as L
     from hydra.utils import instantiate
+    from lightning.pytorch.utilities.exceptions import SIGTERMException
 
+    from vusnet.checkpoints import AtomicCheckpointIO, SaveOnTerminate
+
+    check_train_config(cfg)
     L.seed_everything(cfg.seed, workers=True)
     output_dir = Path(cfg.paths.output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
@@ -160,8 +181,6 @@ def train(cfg: DictConfig) -> dict[str, float]:
     step = 0
     if ckpt_path:
         ckpt_path = Path(ckpt_path)
-        if not ckpt_path.is_file():
-            raise FileNotFoundError(f"ckpt_path={ckpt_path}: no such checkpoint")
         step = _checkpoint_step(ckpt_path)
         if "tensorboard" in (cfg.get("logger") or {}):
             # The first step after the checkpoint is logged as step `global_step`: events the run we
@@ -185,9 +204,20 @@ def train(cfg: DictConfig) -> dict[str, float]:
     model = instantiate(cfg.model)
     callbacks = _instantiate_all(cfg.get("callbacks"))
     loggers = _instantiate_all(cfg.get("logger"))
-    trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
+    ckpt_dir = next((Path(c.dirpath) for c in callbacks if getattr(c, "dirpath", None)), output_dir / "checkpoints")
+    on_terminate = SaveOnTerminate(ckpt_dir)
+    plugins = list(cfg.trainer.get("plugins") or []) + [AtomicCheckpointIO()]
+    trainer = instantiate(cfg.trainer, callbacks=[*callbacks, on_terminate], logger=loggers or False, plugins=plugins)
 
-    trainer.fit(model, datamodule=datamodule, ckpt_path=str(ckpt_path) if ckpt_path else None)
+    try:
+        trainer.fit(model, datamodule=datamodule, ckpt_path=str(ckpt_path) if ckpt_path else None)
+    except SIGTERMException:
+        saved = on_terminate.saved
+        write_status(output_dir, "interrupted", checkpoint=str(saved) if saved else None)
+        log.warning("stopped by a signal at step %d; %s", trainer.global_step, f"saved {saved}" if saved else "")
+        raise Terminated(signal.SIGTERM) from None
+    finally:
+        reset_deferral()
     metrics = _flat_metrics(trainer.callback_metrics)
     if cfg.get("run_test", True) and datamodule.factories.get("test") is not None:
         best = next((c.best_model_path for c in callbacks if getattr(c, "monitor", None) and c.best_model_path), "")
@@ -195,9 +225,8 @@ def train(cfg: DictConfig) -> dict[str, float]:
         for d in test_metrics:
             metrics.update(_flat_metrics(d))
     if trainer.is_global_zero:
-        (output_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True))
+        write_json(output_dir / "metrics.json", metrics, indent=2, sort_keys=True)
         write_status(output_dir, "completed", global_step=int(trainer.global_step), epoch=int(trainer.current_epoch))
-        ckpt_dir = next((c.dirpath for c in callbacks if getattr(c, "dirpath", None)), None)
         print(f"\nrun folder:   {output_dir}")
         print(f"checkpoints:  {ckpt_dir}")
         if loggers:
@@ -268,8 +297,10 @@ def _hydra_main(cfg: DictConfig) -> float | None:
     env_before = dict(os.environ)
     try:
         metrics = train(cfg)
-    except KeyboardInterrupt:
-        write_status(output_dir, "interrupted")
+    except (KeyboardInterrupt, Terminated):
+        st = _read_status(output_dir)
+        if st.get("status") != "interrupted":  # not yet recorded by train() (e.g. stopped during setup)
+            write_status(output_dir, "interrupted")
         raise
     except Exception as e:  # noqa: BLE001 - a sweep records the failed job and goes on
         root = e
@@ -298,10 +329,8 @@ class SweepSummary(Callback):
         failed = []
         print(f"\nsweep {sweep_dir}: {len(jobs)} jobs")
         for d in jobs:
-            st = {}
-            if (d / STATUS_FILE).is_file():
-                st = json.loads((d / STATUS_FILE).read_text())
-            status = st.get("status", "unknown")
+            st = _read_status(d)
+            status = st.get("status", "unknown" if not (d / STATUS_FILE).exists() else "unreadable status.json")
             error = (st.get("error") or "").splitlines()
             print(f"  {d.name}: {status}" + (f"  ({error[0]})" if error else ""))
             if status != "completed":
@@ -324,11 +353,21 @@ def resume_argv(argv: list[str]) -> list[str]:
     config = run_dir / ".hydra" / "config.yaml"
     if not config.is_file():
         raise SystemExit(f"resume={run_dir}: no .hydra/config.yaml there (not a vusnet-train run folder)")
-    last = run_dir / "checkpoints" / "last.ckpt"
-    if not last.is_file():
-        raise SystemExit(f"resume={run_dir}: no checkpoints/last.ckpt to continue from")
+    from vusnet.checkpoints import newest_resumable
+
+    last, skipped = newest_resumable(run_dir / "checkpoints")
+    for path, reason in skipped:
+        print(f"skipping {path}: not a readable vusnet checkpoint ({reason})")
+    if last is None:
+        raise SystemExit(
+            f"resume={run_dir}: no checkpoint in {run_dir / 'checkpoints'} can be continued from"
+            + (f" ({len(skipped)} unreadable, listed above)" if skipped else " (none there)")
+        )
     overrides = [a for a in rest if not a.startswith("-")]
-    stored = OmegaConf.load(config)
+    try:
+        stored = OmegaConf.load(config)
+    except Exception as e:  # noqa: BLE001 - YAML and OmegaConf raise many kinds
+        raise SystemExit(f"resume={run_dir}: {config} is unreadable ({type(e).__name__}: {e})") from None
     print(f"resuming {run_dir} from {last}")
     for o in overrides:
         key, _, value = o.lstrip("+~").partition("=")
@@ -361,7 +400,8 @@ def main() -> None:
         sys.argv = [sys.argv[0], *ddp_rank_argv(argv)]
     elif any(a.startswith("resume=") for a in argv):
         sys.argv = [sys.argv[0], *resume_argv(argv)]
-    _hydra_main()
+    with handled():
+        _hydra_main()
 
 
 if __name__ == "__main__":

@@ -14,7 +14,6 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-import torch
 from torch import Tensor, nn
 
 log = logging.getLogger(__name__)
@@ -25,10 +24,12 @@ LIT_PREFIX = "model."
 
 def load_state_dict_file(path: str | Path) -> dict[str, Tensor]:
     """Read a weights file into a flat state dict of the network (Lightning wrapper prefix removed)."""
+    from vusnet.checkpoints import read_checkpoint
+
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"weights file {path} does not exist (initialisation reads local files only)")
-    obj = torch.load(path, map_location="cpu", weights_only=True)
+    obj = read_checkpoint(path, map_location="cpu", require=())  # weights_only; damaged files named
     if isinstance(obj, dict) and "state_dict" in obj and isinstance(obj["state_dict"], dict):
         sd = obj["state_dict"]
         if any(k.startswith(LIT_PREFIX) for k in sd):
