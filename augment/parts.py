@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from augment.io import write_text
 from augment.vocab import MOVABLE_PARTS, PART_NAMES, SEMANTIC_PARTS
 
 FORMAT = "vusnet-parts/1"
@@ -57,6 +58,9 @@ class PartAnnotation:
     model: str
     frame: dict[str, np.ndarray]
     parts: dict[str, Part] = field(default_factory=dict)
+    #: The quality record of the automatic annotator (``augment.annotate.checks``): the overall verdict,
+    #: each check's verdict with its figures and the problems found. ``None`` for hand-made files.
+    checks: dict | None = None
 
     def movable(self) -> list[str]:
         return [n for n in MOVABLE_PARTS if n in self.parts]
@@ -87,12 +91,15 @@ class PartAnnotation:
             if p.angle_range_deg is not None:
                 d["angle_range_deg"] = [float(x) for x in p.angle_range_deg]
             parts[name] = d
-        return {
+        doc = {
             "format": FORMAT,
             "model": self.model,
             "frame": {k: [float(x) for x in v] for k, v in self.frame.items()},
             "parts": parts,
         }
+        if self.checks is not None:
+            doc["checks"] = self.checks
+        return doc
 
 
 def _vec3(value, where: str) -> np.ndarray:
@@ -175,7 +182,10 @@ def parse_parts(data: dict, source: str = "<dict>", num_faces: int | None = None
                 raise PartAnnotationError(f"{where}.angle_range_deg: expected 0 <= min <= max <= 180, got {rng}")
             angle_range = (lo, hi)
         parts[name] = Part(name=name, kind=kind, faces=faces, hinge=hinge, angle_range_deg=angle_range)
-    return PartAnnotation(model=model, frame=frame, parts=parts)
+    checks = data.get("checks")
+    if checks is not None and not isinstance(checks, dict):
+        raise PartAnnotationError(f"{source}: field 'checks' must be an object")
+    return PartAnnotation(model=model, frame=frame, parts=parts, checks=checks)
 
 
 def load_parts(path: str | Path, num_faces: int | None = None) -> PartAnnotation:
@@ -191,9 +201,10 @@ def load_parts(path: str | Path, num_faces: int | None = None) -> PartAnnotation
 
 
 def save_parts(annotation: PartAnnotation, path: str | Path) -> None:
+    """Write the annotation atomically (a reader never sees a half-written file)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(annotation.to_json(), separators=(",", ":")))
+    write_text(path, json.dumps(annotation.to_json(), separators=(",", ":")))
 
 
 OVERRIDE_FORMAT = "vusnet-parts-override/1"

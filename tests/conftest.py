@@ -75,15 +75,27 @@ def rng():
 
 @pytest.fixture(scope="session")
 def real_parts_dir(real_models, tmp_path_factory) -> Path:
-    """Automatic ``vusnet-parts/1`` annotations of the real models, as ``<dir>/<model>.json``."""
-    from augment.annotate import annotate_mesh
+    """Automatic ``vusnet-parts/1`` annotations of the real models, as ``<dir>/<model>.json`` (a model the
+    annotator cannot frame gets no file, as with ``vusnet-parts annotate``)."""
+    from augment.annotate import FrameError, annotate_mesh
     from augment.parts import save_parts
 
     out = tmp_path_factory.mktemp("auto_parts")
     for m in real_models.values():
-        ann, _ = annotate_mesh(m.vertices, m.faces, m.name, m.car_type)
+        try:
+            ann, _ = annotate_mesh(m.vertices, m.faces, m.name, m.car_type)
+        except FrameError:
+            continue
         save_parts(ann, out / f"{m.name}.json")
     return out
+
+
+def spread(items: list, n: int) -> list:
+    """``n`` items spread evenly over ``items`` (all of them when there are fewer): keeps tests that loop
+    over real models fast whatever the number of models present."""
+    if len(items) <= n:
+        return list(items)
+    return [items[round(i * (len(items) - 1) / (n - 1))] for i in range(n)]
 
 
 @pytest.fixture(scope="session")

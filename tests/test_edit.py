@@ -22,6 +22,7 @@ from augment.edit import (
 )
 from augment.edit.scene import PART_INDEX
 from augment.vocab import CATEGORY_CAR, CATEGORY_CAR_UNCOMMON, STATE_INDEX
+from tests.conftest import spread
 from tests.edit_scenes import make_scene, pose_front_left
 
 DOOR_OPEN = (PartMotion("door_fl", np.deg2rad(55.0)),)
@@ -212,8 +213,9 @@ def test_reverse_side_opening_and_envmap():
     assert len(np.unique(vals, axis=0)) <= 3  # flat colour (one per part)
 
 
-def test_real_models_with_fixture_parts_open_a_door(real_instances):
-    """Real ApolloCar3D models, real poses, the hand-made part fixtures: an opened door stays a car."""
+def test_real_models_with_fixture_parts_open_a_door(real_instances, real_parts_dir):
+    """Real ApolloCar3D models, real poses, the hand-made part fixtures where they exist and the automatic
+    annotation for the other models: an opened door stays a car."""
     from augment.camera import APOLLO_CAMERA_5, APOLLO_IMAGE_SIZE, scale_intrinsics
     from augment.edit import Scene, SceneCar
     from augment.parts import load_parts
@@ -222,8 +224,12 @@ def test_real_models_with_fixture_parts_open_a_door(real_instances):
 
     K = scale_intrinsics(APOLLO_CAMERA_5, APOLLO_IMAGE_SIZE, (2 * HALF_W, 2 * HALF_H))
     opened = 0
-    for model, pose in real_instances:
-        parts = load_parts(FIXTURE_PARTS / f"{model.name}.json", num_faces=model.faces.shape[0])
+    for model, pose in spread(real_instances, 8):
+        fixture = FIXTURE_PARTS / f"{model.name}.json"
+        parts_file = fixture if fixture.exists() else real_parts_dir / f"{model.name}.json"
+        if not parts_file.exists():
+            continue
+        parts = load_parts(parts_file, num_faces=model.faces.shape[0])
         assert set(parts.movable()) >= {"door_fl", "door_fr", "bonnet"}
         car = SceneCar(vertices=model.vertices, faces=model.faces, pose=np.asarray(pose), parts=parts, model=model.name)
         scene = Scene(image=np.zeros((2 * HALF_H, 2 * HALF_W, 3), np.uint8), K=K, cars=[car])

@@ -3,6 +3,7 @@ import pytest
 
 from augment import camera as cam
 from augment.raster import Raster, interpolate, rasterize
+from tests.conftest import spread
 from vusnet.bench.raster import focus_intrinsics
 from vusnet.bench.raycast_reference import raycast
 
@@ -11,7 +12,7 @@ from vusnet.bench.raycast_reference import raycast
 def test_matches_brute_force_ray_casting_on_real_models(real_instances):
     """Depth within 1e-4 relative on >= 99.9% of covered pixels, coverage mismatch <= 0.1% (issue figures)."""
     W, H = 160, 128
-    for model, pose in real_instances:
+    for model, pose in spread(real_instances, 6):
         X = cam.model_to_camera(model.vertices, pose)
         K = focus_intrinsics(X, (W, H))
         r = rasterize(X, model.faces, K, H, W)

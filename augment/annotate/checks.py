@@ -14,6 +14,12 @@ Each check returns figures, not only a verdict, so a person can see how close a 
   outward normal, and at most :data:`PENETRATION_FRACTION` of the part's samples go deeper than
   :data:`PENETRATION_DEPTH` into the visual hull of the rest of the body than they were at rest.
 * ``lights``: headlights in the front third-and-beyond of the car, taillights at the rear.
+* ``symmetric``: stricter than ``mirror``, on the surface each part covers (:func:`covered_surface`,
+  double skins counted once): the reflected centroid of the left part within :data:`SYMMETRIC_CENTROID_M`
+  of the right part's, and their covered areas within :data:`SYMMETRIC_AREA_TOL` of each other.
+* ``confined``: at least :data:`CONFINED_FRACTION` of the bonnet's area in the front half of the car and
+  of the trunk's in the rear half, and at most :data:`SIDE_FRACTION` of either beyond
+  :data:`SIDE_LIMIT` of the half width (a lid never runs along the side of the car).
 
 The checks use only the recorded ``frame`` and the mesh; they do not reuse the annotator's landmarks.
 """
@@ -36,6 +42,11 @@ HINGE_BOUNDARY_M = 0.03
 PENETRATION_DEPTH = 0.03
 PENETRATION_FRACTION = 0.03
 OPEN_TEST_DEG = 45.0
+SYMMETRIC_CENTROID_M = 0.05
+SYMMETRIC_AREA_TOL = 0.2
+CONFINED_FRACTION = 0.95
+SIDE_LIMIT = 0.95
+SIDE_FRACTION = 0.02
 MIRROR_PAIRS = (
     ("door_fl", "door_fr"),
     ("door_bl", "door_br"),
@@ -66,6 +77,24 @@ class CheckResult:
     @property
     def ok(self) -> bool:
         return all(self.passed.values())
+
+    def as_record(self) -> dict:
+        """The quality record stored as ``checks`` in the annotation file (plain JSON types)."""
+        return _plain({"ok": self.ok, "passed": self.passed, "figures": self.figures, "problems": self.problems})
+
+
+def _plain(value):
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.bool_ | bool):
+        return bool(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.floating | float):
+        return float(value)
+    return value
 
 
 def _canonical(ann: PartAnnotation, vertices: np.ndarray) -> np.ndarray:
@@ -196,7 +225,81 @@ def check_annotation(ann: PartAnnotation, vertices: np.ndarray, faces: np.ndarra
             res.problems.append(f"{name}: centroid at {f_rel:+.2f} of the half length, L {c[1]:+.2f} m")
     res.passed["lights"] = light_ok
     res.figures["lights"] = light_fig
+    _check_symmetric(res, ann, cv, faces, normal, area)
+    _check_confined(res, ann, centroid, area, half_width=0.5 * (cv[:, 1].max() - cv[:, 1].min()))
     return res
+
+
+def _check_symmetric(
+    res: CheckResult, ann: PartAnnotation, cv: np.ndarray, faces: np.ndarray, normal: np.ndarray, area: np.ndarray
+) -> None:
+    figures, ok_all = {}, True
+    flip = np.array([1.0, -1.0, 1.0])
+    for left, right in MIRROR_PAIRS:
+        if left not in ann.parts or right not in ann.parts:
+            continue
+        a_l, c_l = covered_surface(cv, faces, ann.parts[left].faces, normal, area)
+        a_r, c_r = covered_surface(cv, faces, ann.parts[right].faces, normal, area)
+        offset = float(np.linalg.norm(c_l * flip - c_r))
+        ratio = a_l / max(a_r, 1e-12)
+        ok = offset <= SYMMETRIC_CENTROID_M and abs(ratio - 1.0) <= SYMMETRIC_AREA_TOL
+        figures[f"{left}/{right}"] = {"centroid_offset_m": round(offset, 4), "area_ratio": round(ratio, 3)}
+        if not ok:
+            ok_all = False
+            res.problems.append(
+                f"{left}/{right} not symmetric: reflected centroids {offset * 100:.1f} cm apart "
+                f"(<= {SYMMETRIC_CENTROID_M * 100:.0f}), covered areas ratio {ratio:.2f}"
+            )
+    res.passed["symmetric"] = ok_all
+    res.figures["symmetric"] = figures
+
+
+def _check_confined(
+    res: CheckResult, ann: PartAnnotation, centroid: np.ndarray, area: np.ndarray, half_width: float
+) -> None:
+    figures, ok_all = {}, True
+    for name, sign in (("bonnet", 1.0), ("trunk", -1.0)):
+        if name not in ann.parts:
+            continue
+        f = ann.parts[name].faces
+        w = area[f] / max(float(area[f].sum()), 1e-12)
+        own_half = float(w[sign * centroid[f, 0] > 0].sum())
+        side = float(w[np.abs(centroid[f, 1]) > SIDE_LIMIT * half_width].sum())
+        ok = own_half >= CONFINED_FRACTION and side <= SIDE_FRACTION
+        figures[name] = {"own_half": round(own_half, 4), "beyond_sides": round(side, 4)}
+        if not ok:
+            ok_all = False
+            res.problems.append(
+                f"{name}: {own_half:.1%} of its area in its own half of the car, {side:.1%} beyond "
+                f"{SIDE_LIMIT:.2f} of the half width"
+            )
+    res.passed["confined"] = ok_all
+    res.figures["confined"] = figures
+
+
+def covered_surface(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    part_faces: np.ndarray,
+    normal: np.ndarray,
+    area: np.ndarray,
+    cell: float = 0.02,
+) -> tuple[float, np.ndarray]:
+    """Area (m^2) and (3,) centroid of the surface a part covers, seen along its mean normal: dense
+    samples of the part projected on the plane across that normal, counted on a ``cell`` grid, the
+    centroid the mean of one sample per covered cell. Layered panels (ApolloCar3D meshes have double
+    skins, unevenly on the two sides) count once."""
+    sub = faces[part_faces]
+    count = int(np.clip(area[part_faces].sum() * 4.0 / cell**2, 200, 200000))
+    pts, _ = sample_surface(vertices, sub, count, seed=0)
+    n = (normal[part_faces] * area[part_faces, None]).sum(0)
+    n /= max(np.linalg.norm(n), 1e-12)
+    u = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    w = np.cross(n, u)
+    keys = np.floor(np.stack([pts @ u, pts @ w], axis=1) / cell).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    return float(len(first) * cell**2), pts[first].mean(0)
 
 
 def surface_area(
@@ -207,19 +310,8 @@ def surface_area(
     area: np.ndarray,
     cell: float = 0.02,
 ) -> float:
-    """Area (m^2) of the surface a part covers, seen along its mean normal: dense samples of the part
-    projected on the plane across that normal, counted on a ``cell`` grid. Layered panels (ApolloCar3D
-    meshes have double skins, unevenly on the two sides) count once."""
-    sub = faces[part_faces]
-    count = int(np.clip(area[part_faces].sum() * 4.0 / cell**2, 200, 200000))
-    pts, _ = sample_surface(vertices, sub, count, seed=0)
-    n = (normal[part_faces] * area[part_faces, None]).sum(0)
-    n /= max(np.linalg.norm(n), 1e-12)
-    u = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
-    u /= np.linalg.norm(u)
-    w = np.cross(n, u)
-    cells = np.unique(np.floor(np.stack([pts @ u, pts @ w], axis=1) / cell).astype(np.int64), axis=0)
-    return float(len(cells) * cell**2)
+    """Area (m^2) of the surface a part covers (see :func:`covered_surface`)."""
+    return covered_surface(vertices, faces, part_faces, normal, area, cell)[0]
 
 
 def _canonical_point(ann: PartAnnotation, vertices: np.ndarray, point: np.ndarray) -> np.ndarray:

@@ -55,13 +55,14 @@ def _smooth(h: np.ndarray) -> np.ndarray:
     return np.median(np.stack([p[:-2], p[1:-1], p[2:]]), axis=0)
 
 
-def _wheel(points: np.ndarray, side_axle: float) -> float:
-    """Radius from the chord of the tyre contact region: at height U the chord half-length c gives
-    ``r = (c^2 + U^2) / (2 U)``; the median over heights 3-18 cm is robust to the arch and sills."""
+def _wheel(points: np.ndarray, side_axle: float, base: float = 0.0) -> float:
+    """Radius from the chord of the tyre contact region: at height U above the tyre's contact level
+    ``base`` the chord half-length c gives ``r = (c^2 + U^2) / (2 U)``; the median over heights 3-18 cm is
+    robust to the arch and sills."""
     near = points[np.abs(points[:, 0] - side_axle) < 0.5]
     ests = []
     for u in np.arange(0.03, 0.18, 0.015):
-        band = near[(near[:, 2] >= u) & (near[:, 2] < u + 0.015)]
+        band = near[(near[:, 2] >= base + u) & (near[:, 2] < base + u + 0.015)]
         if len(band) < 5:
             continue
         c = np.percentile(np.abs(band[:, 0] - side_axle), 98)
@@ -72,20 +73,50 @@ def _wheel(points: np.ndarray, side_axle: float) -> float:
     return float(np.median(ests))
 
 
+#: Tyre contact patches of one axle may sit this far above the lowest point of the mesh (metres): CAD
+#: models are not always levelled, and some have their rear wheels raised or a sagging front spoiler.
+MAX_CONTACT_LIFT = 0.15
+#: Only the outer surface (|L| above this fraction of the half width) holds tyres; under-body parts near
+#: the centre line (exhausts, tow hooks, spoilers) never count as contact patches.
+TYRE_MIN_LATERAL = 0.4
+
+
+def find_axles(points: np.ndarray, half_width: float) -> tuple[float, float, float, float]:
+    """Front and rear axle positions ``F`` and each axle's contact level ``U`` (metres).
+
+    Each half of the length is searched on its own: its contact patches are the outer-surface samples
+    within 3 cm of that half's own lowest outer point, which must lie within
+    :data:`MAX_CONTACT_LIFT` of the ground. Returns ``(front_axle, rear_axle, front_base, rear_base)``.
+    """
+    F, L, U = points[:, 0], points[:, 1], points[:, 2]
+    outer = points[np.abs(L) > TYRE_MIN_LATERAL * half_width]
+    mid = 0.5 * (F.min() + F.max())
+    found = []
+    for name, half in (("front", outer[outer[:, 0] > mid]), ("rear", outer[outer[:, 0] <= mid])):
+        if len(half) < 5:
+            raise FrameError(f"no outer surface in the {name} half of the length")
+        base = float(half[:, 2].min())
+        if base > U.min() + MAX_CONTACT_LIFT:
+            raise FrameError(
+                f"no tyre contact patches in the {name} half: its lowest outer point is "
+                f"{base - U.min():.3f} m above the ground (at most {MAX_CONTACT_LIFT} m expected)"
+            )
+        contact = half[half[:, 2] < base + 0.03]
+        if len(contact) < 5:
+            raise FrameError(f"expected tyre contact patches in the {name} half, found {len(contact)} samples")
+        found.append((float(np.median(contact[:, 0])), base))
+    (front_axle, front_base), (rear_axle, rear_base) = found
+    return front_axle, rear_axle, front_base, rear_base
+
+
 def find_landmarks(points: np.ndarray, bin_size: float = 0.05) -> Landmarks:
     """Landmarks from canonical surface samples ``points`` (N, 3) (dense, e.g. 60k)."""
     F, L, U = points[:, 0], points[:, 1], points[:, 2]
     half_width = float(np.percentile(np.abs(L), 99.9))
     height = float(U.max())
-    # Wheels: the tyre contact patches are the only surface within 3 cm of the ground.
-    contact = points[U < 0.03]
-    mid = 0.5 * (F.min() + F.max())
-    fronts, rears = contact[contact[:, 0] > mid], contact[contact[:, 0] <= mid]
-    if len(fronts) < 5 or len(rears) < 5:
-        raise FrameError("expected tyre contact patches ahead of and behind mid-length")
-    front_axle, rear_axle = float(np.median(fronts[:, 0])), float(np.median(rears[:, 0]))
+    front_axle, rear_axle, front_base, rear_base = find_axles(points, half_width)
     side = points[np.abs(L) > 0.5 * half_width]
-    radius = 0.5 * (_wheel(side, front_axle) + _wheel(side, rear_axle))
+    radius = 0.5 * (_wheel(side, front_axle, front_base) + _wheel(side, rear_axle, rear_base))
 
     centres, h = centre_line_profile(points, half_width, bin_size)
     h = _smooth(h)

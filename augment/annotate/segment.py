@@ -162,6 +162,39 @@ def symmetrize(regions: Regions, partner: np.ndarray) -> None:
             m[has] |= old[twin][partner[has]]
 
 
+#: A surface sample's mirror image counts as found when a sample lies within this distance (metres).
+MIRROR_SAMPLE_TOL = 0.04
+#: Faces with fewer surface samples than this keep their own decision (extended through their mirror face).
+MIN_FACE_SAMPLES = 3
+LEFT_RIGHT_PAIRS = tuple((a, b) for a, b in MIRROR_NAME.items() if a.endswith(("_fl", "_bl", "_left")))
+
+
+def mirror_agree(regions: Regions, mv: MeshView) -> None:
+    """Make each left/right part pair agree across the symmetry plane at the surface (in place).
+
+    :func:`symmetrize` pairs faces whose centroids mirror each other, which holds only where the two
+    sides are triangulated alike. Here a surface sample stays in a side part only where the sample
+    nearest to its mirror image lies in the twin part (or no sample lies within
+    :data:`MIRROR_SAMPLE_TOL`: the mesh itself is not symmetric there), and a face keeps its part when
+    most of its samples do. Faces too small to be sampled keep their own decision.
+    """
+    flip = np.array([1.0, -1.0, 1.0])
+    d, j = cKDTree(mv.samples).query(mv.samples * flip)
+    found = d <= MIRROR_SAMPLE_TOL
+    nf = len(mv.faces)
+    count = np.bincount(mv.sample_face, minlength=nf)
+    sampled = count >= MIN_FACE_SAMPLES
+    for left, right in LEFT_RIGHT_PAIRS:
+        if left not in regions.masks or right not in regions.masks:
+            continue
+        in_left, in_right = regions.masks[left][mv.sample_face], regions.masks[right][mv.sample_face]
+        keep_left = in_left & (~found | in_right[j])
+        keep_right = in_right & (~found | in_left[j])
+        for name, keep in ((left, keep_left), (right, keep_right)):
+            kept = np.bincount(mv.sample_face, weights=keep.astype(np.float64), minlength=nf)
+            regions.masks[name] = np.where(sampled, kept >= 0.5 * count, regions.masks[name])
+
+
 @dataclass
 class Regions:
     """(F,) bool candidate masks per part name, before disjoint assignment."""
@@ -377,6 +410,7 @@ def annotate_mesh(
     frame, mv = prepare(vertices, faces, seed=seed)
     regions = part_regions(mv, car_type)
     symmetrize(regions, mv.partner)
+    mirror_agree(regions, mv)
     face_sets = assign(regions, len(faces))
     parts: dict[str, Part] = {}
     for name, fs in face_sets.items():

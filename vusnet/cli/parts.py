@@ -1,12 +1,13 @@
 """``vusnet-parts``: annotate CAD models with parts and hinges, draw contact sheets, check annotations.
 
-    vusnet-parts annotate models_dir=DIR|FILE out=DIR [overrides=DIR] [seed=0]
+    vusnet-parts annotate models_dir=DIR|FILE out=DIR [overrides=DIR] [seed=0] [keep_failed=false]
     vusnet-parts show models_dir=DIR parts_dir=DIR out=sheet.png [size=256] [per_sheet=16]
     vusnet-parts check models_dir=DIR parts_dir=DIR [timing=true]
 
 ``annotate`` writes ``<out>/<model>.json`` (``vusnet-parts/1``). A correction file
 ``<model>.override.json`` (in ``overrides``, default ``out``) is applied on every run, so corrections
-survive re-annotation. ``check`` prints one line per model and a summary, and exits 1 if any check fails.
+survive re-annotation. Each file carries its quality record (``checks``); a model that cannot be
+annotated or fails its checks gets no file and is listed at the end (exit 1). ``check`` prints one line per model and a summary, and exits 1 if any check fails.
 Models are ApolloCar3D ``.json`` or ``.pkl`` files.
 """
 
@@ -33,33 +34,76 @@ def _model_files(path: str) -> list[Path]:
     return files
 
 
-def annotate(argv: list[str]) -> int:
-    from augment.annotate import annotate_mesh
-    from augment.parts import apply_override, load_override, save_parts
+def _annotate_one(f: Path, overrides: Path, seed: int):
+    """Annotate and check one model file: ``(name, annotation, info, check result, seconds, note)``.
+
+    Raises what the model's reading or annotation raises; the batch reports it for this model only.
+    """
+    from augment.annotate import annotate_mesh, check_annotation
+    from augment.parts import apply_override, load_override
     from datamodules.apollocar3d import load_car_model
 
-    a = parse_kv(argv, {"models_dir": "", "out": "", "overrides": "", "seed": 0})
+    model = load_car_model(f)
+    t0 = time.perf_counter()
+    ann, info = annotate_mesh(model.vertices, model.faces, model.name, model.car_type, seed=seed)
+    dt = time.perf_counter() - t0
+    ov = overrides / f"{model.name}.override.json"
+    note = ""
+    if ov.exists():
+        ann = apply_override(ann, load_override(ov), str(ov), len(model.faces))
+        note = f"  override {ov.name}"
+    result = check_annotation(ann, model.vertices, model.faces)
+    ann.checks = result.as_record()
+    return model.name, ann, info, result, dt, note
+
+
+def annotate(argv: list[str]) -> int:
+    """Annotate every model; a model that fails (unreadable, no frame, or failing its checks) is reported
+    with its reason and gets no file (a stale file from an earlier run is removed, so training never
+    edits it with wrong parts) unless ``keep_failed=true``; the others are written. Exit 1 if any failed."""
+    from augment.annotate import FrameError
+    from augment.parts import PartAnnotationError, save_parts
+    from datamodules.apollocar3d import ApolloDataError
+
+    a = parse_kv(argv, {"models_dir": "", "out": "", "overrides": "", "seed": 0, "keep_failed": False})
     if not a["models_dir"] or not a["out"]:
         raise SystemExit("annotate: models_dir= and out= are required")
     out = Path(a["out"])
     overrides = Path(a["overrides"]) if a["overrides"] else out
-    for f in _model_files(a["models_dir"]):
-        model = load_car_model(f)
-        t0 = time.perf_counter()
-        ann, info = annotate_mesh(model.vertices, model.faces, model.name, model.car_type, seed=a["seed"])
-        dt = time.perf_counter() - t0
-        ov = overrides / f"{model.name}.override.json"
-        note = ""
-        if ov.exists():
-            ann = apply_override(ann, load_override(ov), str(ov), len(model.faces))
-            note = f"  override {ov.name}"
-        save_parts(ann, out / f"{model.name}.json")
-        kind = "tailgate" if info["tailgate"] else "trunk lid"
-        print(
-            f"{model.name:28s} {dt:5.2f} s  {len(ann.parts):2d} parts ({kind}, "
-            f"{'4' if info['four_doors'] else '2'} doors){note}"
-        )
-    return 0
+    files = _model_files(a["models_dir"])
+    failed: list[tuple[str, str]] = []
+    for f in files:
+        target = out / f"{f.stem}.json"
+        try:
+            name, ann, info, result, dt, note = _annotate_one(f, overrides, a["seed"])
+        except (FrameError, PartAnnotationError, ApolloDataError, OSError) as e:
+            reason = f"{type(e).__name__}: {e}"
+        except Exception as e:  # an annotator bug on one model must not stop the batch
+            reason = f"(annotator error) {type(e).__name__}: {e}"
+        else:
+            kind = "tailgate" if info["tailgate"] else "trunk lid"
+            doors = "4" if info["four_doors"] else "2"
+            verdict = "ok  " if result.ok else "FAIL"
+            print(f"{name:28s} {verdict} {dt:5.2f} s  {len(ann.parts):2d} parts ({kind}, {doors} doors){note}")
+            for p in result.problems:
+                print(f"    - {p}")
+            if result.ok or a["keep_failed"]:
+                save_parts(ann, out / f"{name}.json")
+            if result.ok:
+                continue
+            target = out / f"{name}.json"
+            reason = "failed checks: " + "; ".join(result.problems)
+        failed.append((f.stem, reason))
+        if not a["keep_failed"] and target.exists():
+            target.unlink()
+            reason += f" (removed the stale {target.name})"
+        print(f"{f.stem:28s} FAIL  {reason}")
+    print(f"{len(files) - len(failed)}/{len(files)} models annotated, {len(failed)} failed")
+    for name, reason in failed:
+        print(f"  {name}: {reason}")
+    if failed and not a["keep_failed"]:
+        print("  (no annotation file written for these; keep_failed=true writes them for inspection)")
+    return 1 if failed else 0
 
 
 def show(argv: list[str]) -> int:
@@ -114,10 +158,15 @@ def check(argv: list[str]) -> int:
         hinge = max(fig["hinge_on_boundary"].values(), default=0.0)
         out = min((v["free_edge_out_m"] for v in fig["opens_outward"].values()), default=float("nan"))
         pen = max((v["penetration"] for v in fig["opens_outward"].values()), default=0.0)
+        sym = fig["symmetric"].values()
+        offset = max((v["centroid_offset_m"] for v in sym), default=0.0)
+        sym_ratio = max((abs(v["area_ratio"] - 1) for v in sym), default=0.0)
+        own = min((v["own_half"] for v in fig["confined"].values()), default=float("nan"))
         line = (
             f"{model.name:28s} {'ok  ' if r.ok else 'FAIL'}  parts {fig['present']['parts']:2d}  "
             f"shared {fig['disjoint']['shared_faces']}  mirror min-matched {mirror:.2f} max|area-1| {ratio:.2f}  "
-            f"hinge<= {hinge * 100:.1f} cm  open45 min-out {out:+.2f} m max-pen {pen:.1%}"
+            f"hinge<= {hinge * 100:.1f} cm  open45 min-out {out:+.2f} m max-pen {pen:.1%}  "
+            f"symmetric<= {offset * 100:.1f} cm |area-1|<= {sym_ratio:.2f}  lids in own half >= {own:.0%}"
         )
         if a["timing"]:
             t0 = time.perf_counter()
