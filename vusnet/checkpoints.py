@@ -41,6 +41,9 @@ class CheckpointError(ValueError):
         super().__init__(f"{path}: not a readable vusnet checkpoint ({reason})")
 
 
+_TRUNCATED_ZIP = "truncated or corrupt archive (the file is incomplete, e.g. written to a full disk)"
+
+
 def _reason(exc: BaseException) -> str:
     """A short reason for a failed ``torch.load`` (without torch's weights_only advice)."""
     msg = str(exc)
@@ -56,7 +59,7 @@ def _reason(exc: BaseException) -> str:
     if isinstance(exc, EOFError):
         return "the file is empty or ends early (truncated)"
     if "central directory" in msg or isinstance(exc, zipfile.BadZipFile):
-        return "truncated or corrupt archive (the file is incomplete, e.g. written to a full disk)"
+        return _TRUNCATED_ZIP
     first = msg.strip().splitlines()[0] if msg.strip() else ""
     return f"truncated or corrupt ({type(exc).__name__}: {first[:160]})"
 
@@ -73,9 +76,13 @@ def read_checkpoint(
         raise CheckpointError(path, "the file is empty (0 bytes)")
     try:
         obj = torch.load(path, map_location=map_location, weights_only=True)
-    except OSError as exc:
+    except PermissionError as exc:
         raise CheckpointError(path, f"cannot read it: {exc.strerror or exc}") from None
-    except Exception as exc:  # torch raises RuntimeError, UnpicklingError, EOFError, KeyError... on bad files
+    except Exception as exc:  # torch raises RuntimeError, OSError, UnpicklingError, EOFError... on bad files
+        with path.open("rb") as fh:
+            zip_head = fh.read(4) == b"PK\x03\x04"
+        if zip_head and not zipfile.is_zipfile(path):  # torch's format is a zip: its directory is at the end
+            raise CheckpointError(path, _TRUNCATED_ZIP) from None
         raise CheckpointError(path, _reason(exc)) from None
     if not isinstance(obj, dict):
         raise CheckpointError(path, f"expected a dict of tensors and values, got {type(obj).__name__}")
