@@ -59,6 +59,18 @@ def decode_reduction(stored: tuple[int, int], size: tuple[int, int] | None) -> i
     return 1
 
 
+def stored_image_size(path) -> tuple[int, int] | None:
+    """(W, H) from an image file's header (no decode), or None when the header can't be read (the full
+    decode then reports the file)."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as im:
+            return int(im.size[0]), int(im.size[1])
+    except (OSError, UnidentifiedImageError, ValueError):
+        return None
+
+
 def _tock(timings: dict | None, stage: str, t0: float) -> float:
     """Add the milliseconds since ``t0`` to ``timings[stage]`` (when timings are kept); returns now."""
     t = time.perf_counter()
@@ -77,9 +89,10 @@ class ApolloSceneSource:
             an annotation is still labelled but never edited.
         size: ``(width, height)`` the image (and K) is resized to before editing; None keeps it.
         max_images: use only the first N images (training-set size ablations).
-        reduced_decode: decode JPEGs at 1/2, 1/4 or 1/8 (:func:`decode_reduction`) when the training size
-            allows, then resize. Labels are rendered from the poses with the same K, so they are identical
-            either way; pixels differ by the two downsampling filters (a few grey levels).
+        reduced_decode: decode JPEGs at 1/2, 1/4 or 1/8 (:func:`decode_reduction` of the size in the file's
+            header) when the training size allows, then resize. Labels are rendered from the poses with the
+            same K, so they are identical either way; pixels differ by the downsampling filters (a few grey
+            levels, ``vusnet-bench pipeline`` reports the mean difference).
     """
 
     def __init__(
@@ -133,19 +146,29 @@ class ApolloSceneSource:
         return str(self.tree[index].image_path)
 
     def _load_image(self, s) -> tuple[np.ndarray, tuple[int, int]]:
-        """The image, reduced when the training size allows, and the (W, H) it is stored at. The stored
-        size is known without a full decode only when it is the K size (the dataset's native images):
-        a reduced decode of another size is thrown away and the image decoded in full."""
-        f = decode_reduction(tuple(s.K_size), self.size) if self.reduced_decode else 1
-        if f > 1:
-            try:
-                image = strict_read_image(s.image_path, flags=REDUCED_COLOR[f])
-            except ImageReadError as e:
-                raise ApolloDataError(str(e)) from None
-            if image.shape[:2] == (-(-s.K_size[1] // f), -(-s.K_size[0] // f)):
-                return image, (int(s.K_size[0]), int(s.K_size[1]))
-        image = self.tree.load_image(s)
-        return image, (int(image.shape[1]), int(image.shape[0]))
+        """The image, reduced when the training size allows (:func:`decode_reduction` of the size in the
+        file's header), and the (W, H) it is stored at."""
+        f, stored = 1, None
+        if self.reduced_decode and self.size is not None:
+            stored = stored_image_size(s.image_path)
+            f = 1 if stored is None else decode_reduction(stored, self.size)
+        if f == 1:
+            image = self.tree.load_image(s)
+            return image, (int(image.shape[1]), int(image.shape[0]))
+        try:
+            image = strict_read_image(s.image_path, flags=REDUCED_COLOR[f])
+        except ImageReadError as e:
+            raise ApolloDataError(str(e)) from None
+        return image, stored
+
+    def _interpolation(self, decoded: tuple[int, int], stored: tuple[int, int]) -> int:
+        """INTER_AREA, except after a reduced decode that leaves a shrink by less than 2: the decode already
+        averaged the pixels, and bilinear is then ~7x faster than OpenCV's non-integer INTER_AREA at a
+        mean difference of ~0.2 grey levels."""
+        reduced = decoded[0] < stored[0]
+        if reduced and all(t >= 0.5 * d for t, d in zip(self.size, decoded, strict=True)):
+            return cv2.INTER_LINEAR
+        return cv2.INTER_AREA
 
     def scene(self, index: int, timings: dict | None = None) -> Scene:
         """The scene of ``index`` at the training size. ``timings``: a dict that gets the milliseconds of
@@ -160,7 +183,7 @@ class ApolloSceneSource:
         if self.size is not None and self.size != (W, H):
             K = scale_intrinsics(K, (W, H), self.size)
         if self.size is not None and self.size != image.shape[1::-1]:
-            image = cv2.resize(image, self.size, interpolation=cv2.INTER_AREA)
+            image = cv2.resize(image, self.size, interpolation=self._interpolation(image.shape[1::-1], (W, H)))
         if self.size is not None and ignore is not None and self.size != ignore.shape[1::-1]:
             ignore = cv2.resize(ignore.astype(np.uint8), self.size, interpolation=cv2.INTER_NEAREST) > 0
         t = _tock(timings, "resize", t)
@@ -249,10 +272,12 @@ class AugmentedDataset(torch.utils.data.Dataset):
             if lab.ignore or lab.area == 0:
                 continue
             position[lab.car_index] = len(instances)
+            x, y, w, h = lab.bbox  # the mask's box (augment.edit.labels), not recomputed from the mask
             instances.append(
                 Instance(
                     category_id=int(lab.category),
                     mask=lab.mask,
+                    box=np.array([x, y, x + w, y + h], dtype=np.float32),
                     part_mask=lab.part_mask if lab.part_mask is not None and lab.part_mask.any() else None,
                     states=np.asarray(lab.states, dtype=np.uint8),
                     extra={

@@ -103,7 +103,7 @@ def to_tensors(sample: Sample, keep_categories: tuple[int, ...] | None = None, m
     kept = [
         pos
         for pos, inst in enumerate(sample.instances)
-        if (keep_categories is None or inst.category_id in keep_categories) and int(inst.mask.sum()) >= min_area
+        if (keep_categories is None or inst.category_id in keep_categories) and np.count_nonzero(inst.mask) >= min_area
     ]
     keep = [sample.instances[pos] for pos in kept]
     n = len(keep)

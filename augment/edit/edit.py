@@ -29,7 +29,7 @@ import numpy as np
 from augment.camera import pose_to_rt
 from augment.edit.composite import composite_layer
 from augment.edit.invisible import estimate_env_map, fill_interior, interior_patch, material_for, shade_reverse_side
-from augment.edit.labels import CarLabel, build_labels
+from augment.edit.labels import CarLabel, build_labels, pixels_by_car
 from augment.edit.lights import lamp_colours, light_lamp
 from augment.edit.movable import render_opened, warp_forward_knn, warp_inverse
 from augment.edit.sampler import CarEdit, CarStats, EditConfig, plan_edits
@@ -90,13 +90,9 @@ def car_stats(scene: Scene, state: Raster, own_pixels_min: float | None = None) 
     keep ``own_pixels = 0`` (unknown). None: no car is.
     """
     H, W = scene.size
-    own = state.mesh_id.ravel()
-    sel = np.flatnonzero(own >= 0)
-    owners = own[sel]
-    faces = state.face_id.ravel()[sel]
-    counts = np.bincount(owners, minlength=len(scene.cars))
-    order = np.argsort(owners, kind="stable")
-    starts = np.concatenate([[0], np.cumsum(counts)])
+    pix, starts = pixels_by_car(state.mesh_id, len(scene.cars))
+    counts = np.diff(starts)
+    face_flat = state.face_id.ravel()
     out = []
     for i, car in enumerate(scene.cars):
         data = model_data(car)
@@ -113,15 +109,14 @@ def car_stats(scene: Scene, state: Raster, own_pixels_min: float | None = None) 
             box = max(u.max() - u.min(), 1e-9) * max(v.max() - v.min(), 1e-9)
             inside = max(0.0, min(u.max(), W) - max(u.min(), 0.0)) * max(0.0, min(v.max(), H) - max(v.min(), 0.0))
             trunc = float(1.0 - inside / box)
-        fids = faces[order[starts[i] : starts[i + 1]]]
+        fids = face_flat[pix[starts[i] : starts[i + 1]]]
         part_pixels = {}
         if car.parts is not None and fids.size:
             hist = np.bincount(data.face_part[fids] + 1, minlength=len(PART_NAMES) + 1)
             part_pixels = {name: int(hist[PART_INDEX[name] + 1]) for name in car.parts.parts}
         ign = 0.0
         if scene.ignore_mask is not None and counts[i]:
-            pix = sel[order[starts[i] : starts[i + 1]]]
-            ign = float(scene.ignore_mask.ravel()[pix].mean())
+            ign = float(scene.ignore_mask.ravel()[pix[starts[i] : starts[i + 1]]].mean())
         own_px = 0
         if own_pixels_min is not None and car.parts is not None and trunc < 1.0 and counts[i] >= own_pixels_min:
             own_px = _own_pixels(car, scene.K, H, W)

@@ -16,7 +16,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from augment.masks import bbox_from_mask
 from augment.raster import Raster
 from augment.vocab import NUM_STATES, STATE_INDEX, category_from_states
 
@@ -57,6 +56,38 @@ def state_vector(items: list[str] | tuple[str, ...]) -> np.ndarray:
     return s
 
 
+def pixels_by_car(mesh_id: np.ndarray, num_cars: int) -> tuple[np.ndarray, np.ndarray]:
+    """The flat indices of the pixels each car owns, grouped by car in one pass over the image.
+
+    Args:
+        mesh_id: (H, W) int car index owning each pixel (``Raster.mesh_id``), -1 where no car is.
+        num_cars: number of cars (car indices are 0..num_cars-1).
+
+    Returns:
+        pix: (P,) int64 flat indices of the owned pixels, car 0's first, each car's in raster order;
+        starts: (num_cars + 1,) int64: car i owns ``pix[starts[i]:starts[i + 1]]``.
+    """
+    flat = mesh_id.ravel()
+    pix = np.flatnonzero(flat >= 0)
+    owners = flat[pix]
+    counts = np.bincount(owners, minlength=num_cars) if num_cars else np.zeros(0, np.int64)
+    # A stable sort of 16-bit keys is a radix sort (linear time): the same order as sorting the int32 ids.
+    keys = owners.astype(np.int16) if num_cars <= np.iinfo(np.int16).max else owners
+    pix = pix[np.argsort(keys, kind="stable")]
+    return pix, np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+
+
+def bbox_from_pixels(pix: np.ndarray, width: int) -> tuple[float, float, float, float]:
+    """Tight (x, y, w, h) of the pixels at flat indices ``pix`` of an image ``width`` wide (pixel-square
+    units, as :func:`augment.masks.bbox_from_mask` gives for their mask); zeros when there are none."""
+    if pix.size == 0:
+        return (0.0, 0.0, 0.0, 0.0)
+    rows, cols = np.divmod(pix, width)
+    r0, r1 = int(rows[0]), int(rows[-1])  # flat indices in raster order: rows ascending
+    c0, c1 = int(cols.min()), int(cols.max())
+    return (float(c0), float(r0), float(c1 - c0 + 1), float(r1 - r0 + 1))
+
+
 def build_labels(
     state: Raster,
     cars: list,
@@ -75,18 +106,17 @@ def build_labels(
     """
     H, W = state.mesh_id.shape
     labels: list[CarLabel] = []
-    flat = state.mesh_id.ravel()
-    # One pass over the image: the owned pixels grouped by car (no per-car full-image comparison).
-    pix = np.flatnonzero(flat >= 0)
-    owners = flat[pix]
-    counts = np.bincount(owners, minlength=len(cars)) if len(cars) else np.zeros(0, int)
-    pix = pix[np.argsort(owners, kind="stable")]
-    starts = np.concatenate([[0], np.cumsum(counts)])
+    # One pass over the image: the owned pixels grouped by car (no per-car full-image comparison); boxes
+    # and ignore counts come from each car's own pixels.
+    pix, starts = pixels_by_car(state.mesh_id, len(cars))
+    counts = np.diff(starts)
+    ignore_flat = None if ignore_mask is None else ignore_mask.ravel()
     for i, car in enumerate(cars):
         if counts[i] == 0:
             continue
+        own = pix[starts[i] : starts[i + 1]]
         mask = np.zeros((H, W), dtype=bool)
-        mask.ravel()[pix[starts[i] : starts[i + 1]]] = True
+        mask.ravel()[own] = True
         e = edits.get(i)
         if e is not None and e["states"]:
             states = state_vector(e["states"])
@@ -97,15 +127,15 @@ def build_labels(
             part_mask = np.zeros((H, W), dtype=bool)
             parts = []
         ignore = False
-        if ignore_mask is not None:
-            ignore = bool(np.count_nonzero(ignore_mask & mask) > ignore_fraction * counts[i])
+        if ignore_flat is not None:
+            ignore = bool(np.count_nonzero(ignore_flat[own]) > ignore_fraction * counts[i])
         labels.append(
             CarLabel(
                 car_index=i,
                 car_id=int(car.car_id),
                 category=category_from_states(states),
                 states=states,
-                bbox=bbox_from_mask(mask),
+                bbox=bbox_from_pixels(own, W),
                 area=int(counts[i]),
                 mask=mask,
                 part_mask=part_mask,

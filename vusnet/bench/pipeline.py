@@ -25,7 +25,11 @@ Options (``key=value``): ``root``, ``split`` (train), ``images`` (8), ``cars`` (
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -121,36 +125,122 @@ def _one_pass(dataset, keys, batch_size: int) -> tuple[float, dict[str, float], 
     return wall, {k: v / len(keys) for k, v in sums.items()}, items
 
 
-def _labels(items) -> list:
-    """Everything but the pixels of a pass's samples, for comparing two decodes."""
-    out = []
+def _digest(items) -> str:
+    """SHA-1 of every label of a pass's samples (targets without the pixels), for comparing variants."""
+    h = hashlib.sha1()
     for _, t in items:
-        out.append({k: v.numpy().tobytes() for k, v in t.items() if hasattr(v, "numpy")})
-    return out
+        for k in sorted(t):
+            if hasattr(t[k], "numpy"):
+                h.update(k.encode())
+                h.update(t[k].numpy().tobytes())
+    return h.hexdigest()
 
 
-def time_config(dataset, keys, passes: int, batch_size: int) -> dict:
-    """One core: warm-up pass, then ``passes`` timed passes (see the module docstring)."""
-    _one_pass(dataset, keys[: len(dataset)], batch_size)
-    walls, stages, items = [], [], None
+class Variant:
+    """One way of making the samples of a configuration, timed pass by pass in this process."""
+
+    def __init__(self, name: str, dataset, keys, batch_size: int):
+        self.name, self.dataset, self.keys, self.batch_size = name, dataset, keys, batch_size
+        self.items = None
+
+    def warm_up(self) -> None:
+        _one_pass(self.dataset, self.keys[: len(self.dataset)], self.batch_size)
+
+    def timed_pass(self) -> dict:
+        wall, stages, items = _one_pass(self.dataset, self.keys, self.batch_size)
+        return {
+            "wall_ms": wall,
+            "stages": stages,
+            "digest": _digest(items),
+            "cars": float(np.mean([int((t["labels"] > 0).sum()) for _, t in items])),
+            "uncommon": float(np.mean([int((t["labels"] == 2).sum()) for _, t in items])),
+            "pixels": [a for a, _ in items[:4]],
+        }
+
+
+class BaselineVariant:
+    """The same measurement made by another source tree (``baseline=DIR``, e.g. the code before a change) in
+    a persistent subprocess, so its passes interleave with this process's under the same machine load."""
+
+    def __init__(self, code_dir: str, spec: dict):
+        env = dict(os.environ, PYTHONPATH=str(code_dir), OMP_NUM_THREADS="1")
+        cmd = [sys.executable, "-c", "from vusnet.bench.pipeline import serve; serve()"]
+        self.proc = subprocess.Popen(
+            cmd, cwd=code_dir, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+        )
+        self.name, self.spec = "baseline", spec
+
+    def _ask(self, op: str) -> dict:
+        self.proc.stdin.write(json.dumps({"op": op, **self.spec}) + "\n")
+        self.proc.stdin.flush()
+        line = self.proc.stdout.readline()
+        if not line:
+            raise RuntimeError(f"baseline process in {self.proc.args} ended (exit {self.proc.poll()})")
+        return json.loads(line)
+
+    def warm_up(self) -> None:
+        self._ask("warm_up")
+
+    def timed_pass(self) -> dict:
+        return self._ask("pass")
+
+    def close(self) -> None:
+        self.proc.stdin.close()
+        self.proc.wait(timeout=60)
+
+
+def serve() -> None:
+    """Baseline subprocess: one JSON request per stdin line (``op`` warm_up | pass and the configuration),
+    one JSON answer per stdout line. Everything else it prints goes to stderr."""
+    import cv2
+    import torch
+
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+    out, sys.stdout = sys.stdout, sys.stderr
+    variants: dict[str, Variant] = {}
+    for line in sys.stdin:
+        req = json.loads(line)
+        key = json.dumps({k: v for k, v in req.items() if k != "op"}, sort_keys=True)
+        if key not in variants:
+            ds = make_dataset(req["root"], req["split"], tuple(req["size"]), req["augment"], req["seed"], False)
+            variants[key] = Variant("baseline", ds, _keys(ds, req["epochs"]), req["batch_size"])
+        v = variants[key]
+        if req["op"] == "warm_up":
+            v.warm_up()
+            answer = {}
+        else:
+            answer = v.timed_pass()
+            answer.pop("pixels")
+        out.write(json.dumps(answer) + "\n")
+        out.flush()
+
+
+def time_variants(variants, passes: int) -> dict[str, dict]:
+    """Warm every variant up, then ``passes`` rounds of one timed pass each, interleaved; medians per variant."""
+    for v in variants:
+        v.warm_up()
+    runs: dict[str, list[dict]] = {v.name: [] for v in variants}
     for _ in range(passes):
-        wall, st, items = _one_pass(dataset, keys, batch_size)
-        walls.append(wall)
-        stages.append(st)
-    n = len(keys)
-    rates = [1e3 * n / w for w in walls]
-    cars = [int((t["labels"] > 0).sum()) for _, t in items]
-    edited = [int((t["labels"] == 2).sum()) for _, t in items]
-    return {
-        "samples": n,
-        "samples_per_s": median(rates),
-        "samples_per_s_all": rates,
-        "ms_per_sample": median([w / n for w in walls]),
-        "stages_ms": {k: median([s[k] for s in stages]) for k in stages[0]},
-        "cars_per_sample": float(np.mean(cars)),
-        "uncommon_per_sample": float(np.mean(edited)),
-        "_items": items,
-    }
+        for v in variants:
+            runs[v.name].append(v.timed_pass())
+    out = {}
+    for name, rs in runs.items():
+        n = len(variants[0].keys)  # the first variant is always this process's own
+        rates = [1e3 * n / r["wall_ms"] for r in rs]
+        out[name] = {
+            "samples": n,
+            "samples_per_s": median(rates),
+            "samples_per_s_all": rates,
+            "ms_per_sample": median([r["wall_ms"] / n for r in rs]),
+            "stages_ms": {k: median([r["stages"][k] for r in rs]) for k in rs[0]["stages"]},
+            "cars_per_sample": rs[-1]["cars"],
+            "uncommon_per_sample": rs[-1]["uncommon"],
+            "label_digest": rs[-1]["digest"],
+            "_pixels": rs[-1].get("pixels"),
+            "_rates": rates,
+        }
+    return out
 
 
 def time_workers(dataset, keys, workers: int, batch_size: int) -> dict:
@@ -202,11 +292,14 @@ def run(
     workers: str = "1,2",
     batch_size: int = 2,
     compare_decode: bool = True,
+    baseline: str | None = None,
     seed: int = 0,
 ) -> dict:
     """The benchmark (see the module docstring); returns the result dict (what ``out=`` writes)."""
     import cv2
     import torch
+
+    from datamodules.augmented import PIPELINE_STAGES
 
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
@@ -214,46 +307,55 @@ def run(
     result = {
         "root": str(tree),
         "split": split,
-        "stages": None,
+        "stages": list(PIPELINE_STAGES),
         "configs": [],
+        "comparisons": [],
         "workers": [],
+        "baseline": baseline,
         "gpu_reference": GPU_REFERENCE,
         "cpu_count": os.cpu_count(),
         "load_avg_1min_start": os.getloadavg()[0],
     }
-    from datamodules.augmented import PIPELINE_STAGES
-
-    result["stages"] = list(PIPELINE_STAGES)
     worker_counts = [int(w) for w in str(workers).split(",") if w.strip()]
     for size in _sizes(sizes):
         for aug in [a.strip() for a in str(augments).split(",") if a.strip()]:
             ds = make_dataset(tree, split, size, aug, seed)
             keys = _keys(ds, epochs)
-            entry = {
-                "size": list(size),
-                "augment": aug,
-                "decode": "reduced",
-                **time_config(ds, keys, passes, batch_size),
-            }
-            items = entry.pop("_items")
-            print(f"{size[0]}x{size[1]} {aug}: {entry['samples_per_s']:.2f} samples/s", flush=True)
-            result["configs"].append(entry)
+            variants = [Variant("reduced", ds, keys, batch_size)]
             if compare_decode:
                 full = make_dataset(tree, split, size, aug, seed, reduced_decode=False)
-                ref = {
+                variants.append(Variant("full", full, keys, batch_size))
+            spec = {"root": str(tree), "split": split, "size": list(size), "augment": aug, "seed": seed}
+            if baseline:
+                variants.append(BaselineVariant(baseline, {**spec, "epochs": epochs, "batch_size": batch_size}))
+            try:
+                timed = time_variants(variants, passes)
+            finally:
+                for v in variants:
+                    if isinstance(v, BaselineVariant):
+                        v.close()
+            ours = timed["reduced"]
+            for name, t in timed.items():
+                entry = {"size": list(size), "augment": aug, "variant": name}
+                entry.update({k: v for k, v in t.items() if not k.startswith("_")})
+                result["configs"].append(entry)
+                print(f"{size[0]}x{size[1]} {aug} {name}: {t['samples_per_s']:.2f} samples/s", flush=True)
+                if name == "reduced":
+                    continue
+                comp = {
                     "size": list(size),
                     "augment": aug,
-                    "decode": "full",
-                    **time_config(full, keys, passes, batch_size),
+                    "against": name,
+                    # paired by round: both ran under the same load
+                    "speedup": median([a / b for a, b in zip(ours["_rates"], t["_rates"], strict=True)]),
+                    "labels_identical": ours["label_digest"] == t["label_digest"],
                 }
-                ref_items = ref.pop("_items")
-                same = _labels(items) == _labels(ref_items)
-                diff = [float((a[0] - b[0]).abs().mean() * 255) for a, b in zip(items, ref_items, strict=True)]
-                entry["labels_identical_to_full_decode"] = same
-                entry["mean_abs_pixel_diff_to_full_decode"] = float(np.mean(diff))
-                entry["speedup_vs_full_decode"] = entry["samples_per_s"] / ref["samples_per_s"]
-                result["configs"].append(ref)
-                print(f"{size[0]}x{size[1]} {aug} (full decode): {ref['samples_per_s']:.2f} samples/s", flush=True)
+                if t.get("_pixels") is not None:
+                    diffs = [
+                        (a - b).abs().mean().item() * 255 for a, b in zip(ours["_pixels"], t["_pixels"], strict=True)
+                    ]
+                    comp["mean_abs_pixel_diff"] = float(np.mean(diffs))
+                result["comparisons"].append(comp)
             if size == _sizes(sizes)[0] and aug == "vus":
                 for w in worker_counts:
                     result["workers"].append(
@@ -269,26 +371,28 @@ def report(result: dict) -> None:
     rows = []
     for c in result["configs"]:
         rows.append(
-            [f"{c['size'][0]}x{c['size'][1]}", c["augment"], c["decode"], round(c["cars_per_sample"], 1)]
+            [f"{c['size'][0]}x{c['size'][1]}", c["augment"], c["variant"], round(c["cars_per_sample"], 1)]
             + [c["stages_ms"][s] for s in stages]
             + [c["ms_per_sample"], c["samples_per_s"]]
         )
     print(f"\nsource: {result['root']} [{result['split']}], one core (1 torch + 1 OpenCV thread), ms per sample")
-    print_table(["size", "augment", "decode", "cars", *stages, "total ms", "samples/s"], rows)
-    checks = [c for c in result["configs"] if "labels_identical_to_full_decode" in c]
-    if checks:
-        print("\nreduced vs full-resolution JPEG decode (same run):")
+    print("variants: reduced = this code (reduced JPEG decode); full = this code, full decode", end="")
+    print(f"; baseline = {result['baseline']} (full decode)" if result.get("baseline") else "")
+    print_table(["size", "augment", "variant", "cars", *stages, "total ms", "samples/s"], rows)
+    if result["comparisons"]:
+        print("\nreduced (this code) against the others, same run, passes interleaved:")
         print_table(
-            ["size", "augment", "speed-up", "labels identical", "mean |pixel diff|"],
+            ["size", "augment", "against", "speed-up", "labels identical", "mean |pixel diff|"],
             [
                 [
                     f"{c['size'][0]}x{c['size'][1]}",
                     c["augment"],
-                    c["speedup_vs_full_decode"],
-                    str(c["labels_identical_to_full_decode"]),
-                    c["mean_abs_pixel_diff_to_full_decode"],
+                    c["against"],
+                    c["speedup"],
+                    str(c["labels_identical"]),
+                    c.get("mean_abs_pixel_diff", "-"),
                 ]
-                for c in checks
+                for c in result["comparisons"]
             ],
         )
     if result["workers"]:
@@ -325,6 +429,7 @@ DEFAULTS = {
     "workers": "1,2",
     "batch_size": 2,
     "compare_decode": True,
+    "baseline": "",
     "seed": 0,
     "out": "",
 }
@@ -334,6 +439,7 @@ def main(argv: list[str]) -> dict:
     args = parse_kv(argv, DEFAULTS)
     out = args.pop("out") or None
     args["root"] = args["root"] or None
+    args["baseline"] = args["baseline"] or None
     result = run(**args)
     report(result)
     write_json(result, "pipeline", out)
