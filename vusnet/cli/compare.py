@@ -5,7 +5,9 @@ numbered job under it), prints a markdown table in the layout of the paper's tab
 and configuration values that differ between the runs, and writes ``compare.csv`` (one row per run) and
 ``compare.png`` (bars per run, or metric against training-set size for ``--table size``). A metric a run
 did not log shows as ``missing``, never as zero; a run whose job failed shows as ``failed`` (its error is
-listed), one that has not finished (still running, or killed) as ``incomplete``.
+listed), one that has not finished (still running, or killed) as ``incomplete``, one with a file that
+cannot be read (a corrupt ``metrics.json``, ``status.json`` or ``.hydra/*.yaml``) as ``unreadable`` (the
+file and the reason are listed); the other runs print as usual.
 
 Tables (``--table``; ``auto`` takes the one the runs' experiments name in ``paper.table``):
 ``comparison`` (methods x max-IoU 2D detection / instance segmentation, the baseline comparison),
@@ -27,6 +29,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import yaml
+
+from augment.io import atomic_open
 
 _MAP_COLUMNS = [
     ("Detection", "test/bbox_map"),
@@ -93,10 +97,13 @@ class Run:
     config: dict = field(default_factory=dict)
     overrides: list[str] = field(default_factory=list)
     status: dict = field(default_factory=dict)  # status.json (status, error, ...); {} for older runs
+    unreadable: str | None = None  # "FILE: reason" when one of the run's files cannot be read
 
     @property
     def state(self) -> str:
-        """``completed`` | ``failed`` | ``incomplete`` (running, killed or interrupted)."""
+        """``completed`` | ``failed`` | ``incomplete`` (running, killed or interrupted) | ``unreadable``."""
+        if self.unreadable is not None:
+            return "unreadable"
         if self.metrics is not None:
             return "completed"
         return "failed" if self.status.get("status", "failed") == "failed" else "incomplete"
@@ -120,6 +127,37 @@ def _read_yaml(path: Path):
     return yaml.safe_load(path.read_text()) if path.is_file() else None
 
 
+def _read_run(d: Path) -> Run:
+    """A run folder's files; a file that cannot be read or has the wrong shape makes the run ``unreadable``
+    (naming the file and the reason) instead of stopping the comparison."""
+    run = Run(path=d, name="", metrics=None)
+    files = (
+        ("metrics", d / "metrics.json", json.loads, dict, None),
+        ("status", d / "status.json", json.loads, dict, {}),
+        ("overrides", d / ".hydra" / "overrides.yaml", yaml.safe_load, list, []),
+        ("config", d / ".hydra" / "config.yaml", yaml.safe_load, dict, {}),
+    )
+    for attr, path, parse, kind, absent in files:
+        if not path.is_file():
+            setattr(run, attr, absent)
+            continue
+        try:
+            value = parse(path.read_text())
+            if value is None and path.suffix == ".yaml":  # an empty YAML file, as before
+                value = absent
+            if not isinstance(value, kind):
+                raise ValueError(f"expected a {'mapping' if kind is dict else 'list'}, got {type(value).__name__}")
+        except (OSError, UnicodeDecodeError, ValueError, yaml.YAMLError) as e:
+            reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            run.unreadable = run.unreadable or f"{path}: {type(e).__name__}: {reason}"
+            setattr(run, attr, absent)
+            continue
+        setattr(run, attr, value)
+    if run.unreadable is not None:
+        run.metrics = None
+    return run
+
+
 def find_runs(paths: list[str]) -> list[Run]:
     """Runs under the given folders: a folder with ``.hydra/`` is a run; otherwise its sub-folders are."""
     runs = []
@@ -137,13 +175,7 @@ def find_runs(paths: list[str]) -> list[Run]:
         if not candidates:
             raise SystemExit(f"{p}: neither a run folder (with .hydra/) nor a sweep folder of runs")
         for d in candidates:
-            mfile = d / "metrics.json"
-            metrics = json.loads(mfile.read_text()) if mfile.is_file() else None
-            sfile = d / "status.json"
-            status = json.loads(sfile.read_text()) if sfile.is_file() else {}
-            overrides = _read_yaml(d / ".hydra" / "overrides.yaml") or []
-            config = _read_yaml(d / ".hydra" / "config.yaml") or {}
-            runs.append(Run(path=d, name="", metrics=metrics, config=config, overrides=overrides, status=status))
+            runs.append(_read_run(d))
     _name_runs(runs)
     return runs
 
@@ -225,7 +257,8 @@ def train_size(run: Run) -> int | None:
 
 
 def table_rows(runs: list[Run], columns: list[tuple[str, str]]) -> list[list]:
-    """One row per run: its name and a cell per column (a value, ``missing``, ``failed`` or ``incomplete``)."""
+    """One row per run: its name and a cell per column (a value, ``missing``, ``failed``, ``incomplete`` or
+    ``unreadable``)."""
     rows = []
     for r in runs:
         if r.metrics is None:
@@ -337,7 +370,8 @@ def compare(argv: list[str] | None = None) -> str:
     if problems:
         print("\nruns without metrics:")
         for r in problems:
-            why = r.status.get("error") or ("no status.json" if not r.status else f"status {r.status.get('status')}")
+            why = r.unreadable or r.status.get("error")
+            why = why or ("no status.json" if not r.status else f"status {r.status.get('status')}")
             print(f"  {r.name}: {r.state} ({why}) {r.path}")
     over = [(r, o) for r, o in differing_overrides(runs) if o]
     if over:
@@ -351,7 +385,7 @@ def compare(argv: list[str] | None = None) -> str:
             print(f"  {k}: " + " | ".join(f"{r.name}={v}" for r, v in zip(runs, vals, strict=True)))
     out = Path(args.out) if args.out else Path(args.runs[0])
     out.mkdir(parents=True, exist_ok=True)
-    with (out / "compare.csv").open("w", newline="") as fh:
+    with atomic_open(out / "compare.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(csv_header + ["status", "path"])
         for row, r in zip(csv_rows, runs, strict=True):
