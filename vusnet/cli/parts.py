@@ -1,5 +1,8 @@
 """``vusnet-parts``: annotate CAD models with parts and hinges, draw contact sheets, check annotations.
 
+A Hydra app (``conf/parts.yaml``); the leading word is short for ``command=``, so ``--help``,
+``--cfg job``, ``hydra.run.dir=`` and ``-m`` sweeps work as with the other commands::
+
     vusnet-parts annotate models_dir=DIR|FILE out=DIR [overrides=DIR] [seed=0] [keep_failed=false]
     vusnet-parts show models_dir=DIR parts_dir=DIR out=sheet.png [size=256] [per_sheet=16]
     vusnet-parts check models_dir=DIR parts_dir=DIR [timing=true]
@@ -7,7 +10,8 @@
 ``annotate`` writes ``<out>/<model>.json`` (``vusnet-parts/1``). A correction file
 ``<model>.override.json`` (in ``overrides``, default ``out``) is applied on every run, so corrections
 survive re-annotation. Each file carries its quality record (``checks``); a model that cannot be
-annotated or fails its checks gets no file and is listed at the end (exit 1). ``check`` prints one line per model and a summary, and exits 1 if any check fails.
+annotated or fails its checks gets no file and is listed at the end (exit 1). ``check`` prints one
+line per model and a summary, and exits 1 if any check fails.
 Models are ApolloCar3D ``.json`` or ``.pkl`` files.
 """
 
@@ -17,9 +21,18 @@ import sys
 import time
 from pathlib import Path
 
-from vusnet.bench.common import parse_kv
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+from vusnet.paths import CONF_DIR
 
 USAGE = __doc__
+
+
+def _require(a: dict, command: str, *keys: str) -> None:
+    missing = [k for k in keys if a.get(k) in (None, "")]
+    if missing:
+        raise SystemExit(f"{command}: {' and '.join(f'{k}=' for k in missing)} required")
 
 
 def _model_files(path: str) -> list[Path]:
@@ -57,7 +70,7 @@ def _annotate_one(f: Path, overrides: Path, seed: int):
     return model.name, ann, info, result, dt, note
 
 
-def annotate(argv: list[str]) -> int:
+def annotate(a: dict) -> int:
     """Annotate every model; a model that fails (unreadable, no frame, or failing its checks) is reported
     with its reason and gets no file (a stale file from an earlier run is removed, so training never
     edits it with wrong parts) unless ``keep_failed=true``; the others are written. Exit 1 if any failed."""
@@ -65,9 +78,7 @@ def annotate(argv: list[str]) -> int:
     from augment.parts import PartAnnotationError, save_parts
     from datamodules.apollocar3d import ApolloDataError
 
-    a = parse_kv(argv, {"models_dir": "", "out": "", "overrides": "", "seed": 0, "keep_failed": False})
-    if not a["models_dir"] or not a["out"]:
-        raise SystemExit("annotate: models_dir= and out= are required")
+    _require(a, "annotate", "models_dir", "out")
     out = Path(a["out"])
     overrides = Path(a["overrides"]) if a["overrides"] else out
     files = _model_files(a["models_dir"])
@@ -106,16 +117,14 @@ def annotate(argv: list[str]) -> int:
     return 1 if failed else 0
 
 
-def show(argv: list[str]) -> int:
-    import cv2
-
+def show(a: dict) -> int:
     from augment.annotate import render_sheet
+    from augment.io import write_image
     from augment.parts import load_parts
     from datamodules.apollocar3d import load_car_model
 
-    a = parse_kv(argv, {"models_dir": "", "parts_dir": "", "out": "sheet.png", "size": 256, "per_sheet": 16})
-    if not a["models_dir"] or not a["parts_dir"]:
-        raise SystemExit("show: models_dir= and parts_dir= are required")
+    _require(a, "show", "models_dir", "parts_dir")
+    a = {**a, "out": a["out"] or "sheet.png"}
     items = []
     for f in _model_files(a["models_dir"]):
         model = load_car_model(f)
@@ -127,20 +136,17 @@ def show(argv: list[str]) -> int:
     chunks = [items[i : i + a["per_sheet"]] for i in range(0, len(items), a["per_sheet"])]
     for k, chunk in enumerate(chunks):
         path = out if len(chunks) == 1 else out.with_name(f"{out.stem}_{k:03d}{out.suffix}")
-        if not cv2.imwrite(str(path), render_sheet(chunk, a["size"])):
-            raise SystemExit(f"out={path}: could not write the image")
+        write_image(path, render_sheet(chunk, a["size"]), rgb=False)
         print(f"wrote {path} ({len(chunk)} models)")
     return 0
 
 
-def check(argv: list[str]) -> int:
+def check(a: dict) -> int:
     from augment.annotate import annotate_mesh, check_annotation
     from augment.parts import PartAnnotationError, load_parts
     from datamodules.apollocar3d import load_car_model
 
-    a = parse_kv(argv, {"models_dir": "", "parts_dir": "", "timing": True})
-    if not a["models_dir"] or not a["parts_dir"]:
-        raise SystemExit("check: models_dir= and parts_dir= are required")
+    _require(a, "check", "models_dir", "parts_dir")
     failed, total, times = [], 0, []
     for f in _model_files(a["models_dir"]):
         model = load_car_model(f)
@@ -190,12 +196,20 @@ def check(argv: list[str]) -> int:
 COMMANDS = {"annotate": annotate, "show": show, "check": check}
 
 
+@hydra.main(config_path=str(CONF_DIR), config_name="parts", version_base="1.3")
+def run(cfg: DictConfig) -> None:
+    a = OmegaConf.to_container(cfg, resolve=True)
+    if a["command"] not in COMMANDS:
+        raise SystemExit(f"command={a['command']}: expected one of {', '.join(COMMANDS)}\n{USAGE}")
+    raise SystemExit(COMMANDS[a["command"]](a))
+
+
 def main(argv: list[str] | None = None) -> None:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or argv[0] not in COMMANDS:
-        print(USAGE, file=sys.stderr)
-        raise SystemExit(0 if argv and argv[0] in ("-h", "--help") else 2)
-    raise SystemExit(COMMANDS[argv[0]](argv[1:]))
+    if argv and argv[0] in COMMANDS:
+        argv = [f"command={argv[0]}"] + argv[1:]
+    sys.argv = [sys.argv[0]] + argv
+    run()
 
 
 if __name__ == "__main__":
