@@ -1,5 +1,6 @@
-"""Preview sheet of a built world: test images with their labels drawn (instance outline and box, part
-mask, state text), so a person can see what the world looks like and that labels sit on the pixels."""
+"""Preview sheet of a built world: test images with their labels drawn (``augment.overlay``: instance
+mask and box, part mask, state text), so a person can see what the world looks like and that labels sit on
+the pixels."""
 
 from __future__ import annotations
 
@@ -9,51 +10,28 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from augment.vocab import STATE_ITEMS
+from augment.overlay import draw_instances, xywh_to_xyxy
+from augment.vocab import NUM_STATES
 from datamodules.apollocar3d import read_image
 from datamodules.vus_coco import decode_segmentation
 
-_SHORT = {
-    "bonnet_lifted": "bonnet",
-    "trunk_lifted": "trunk",
-    "door_fl_open": "FL",
-    "door_fr_open": "FR",
-    "door_bl_open": "BL",
-    "door_br_open": "BR",
-    "headlight_left_turn": "turnHL",
-    "headlight_right_turn": "turnHR",
-    "taillight_left_turn": "turnTL",
-    "taillight_right_turn": "turnTR",
-    "taillight_stop": "stop",
-    "alarm": "alarm",
-}
-
-
-def state_text(states) -> str:
-    items = [_SHORT[n] for n, v in zip(STATE_ITEMS, states, strict=True) if v]
-    return ",".join(items) if items else "common"
-
 
 def draw_labels(image: np.ndarray, anns: list[dict]) -> np.ndarray:
-    """(H, W, 3) uint8 RGB with each annotation's outline, box, part mask (magenta) and state text."""
+    """(H, W, 3) uint8 RGB with each VUS-format annotation drawn by :func:`augment.overlay.draw_instances`
+    (mask, box, part mask and state text of uncommon cars; people with their keypoints)."""
     H, W = image.shape[:2]
-    out = image.copy()
-    palette = [(255, 200, 0), (0, 220, 255), (120, 255, 80), (255, 120, 40), (200, 120, 255), (255, 255, 255)]
-    for k, a in enumerate(anns):
-        col = palette[k % len(palette)]
-        m = decode_segmentation(a["segmentation"], H, W, "preview")
-        pm = decode_segmentation(a.get("segmentation_part"), H, W, "preview")
-        if pm.any():
-            out[pm] = (0.45 * out[pm] + 0.55 * np.array([255, 0, 255])).astype(np.uint8)
-        contours, _ = cv2.findContours(m.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-        cv2.drawContours(out, contours, -1, col, 1)
-        x, y, w, h = (int(round(v)) for v in a["bbox"])
-        if a["category_id"] == 2:
-            cv2.rectangle(out, (x, y), (x + w - 1, y + h - 1), col, 1)
-            text = state_text(a["states"])
-            cv2.putText(out, text, (x, max(10, y - 3)), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (0, 0, 0), 3, cv2.LINE_AA)
-            cv2.putText(out, text, (x, max(10, y - 3)), cv2.FONT_HERSHEY_SIMPLEX, 0.38, col, 1, cv2.LINE_AA)
-    return out
+    if not anns:
+        return image.copy()
+    return draw_instances(
+        image,
+        xywh_to_xyxy([a["bbox"] for a in anns]),
+        [a["category_id"] for a in anns],
+        masks=[decode_segmentation(a["segmentation"], H, W, "preview") for a in anns],
+        part_masks=[decode_segmentation(a.get("segmentation_part"), H, W, "preview") for a in anns],
+        states=np.array([a.get("states") or [0] * NUM_STATES for a in anns], np.float32),
+        keypoints=[a.get("keypoints") for a in anns],
+        captions=[(a.get("interaction") or {}).get("label", "") for a in anns],
+    )
 
 
 def preview_sheet(

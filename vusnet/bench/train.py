@@ -68,7 +68,7 @@ def augment_ms_per_image(size: tuple[int, int], files: int) -> tuple[float | Non
         import numpy as np
 
         from augment.edit import EditConfig, edit_scene
-        from vusnet.bench.augment import build_scene, load_real
+        from datamodules.shaded_scenes import build_scene, load_real
         from vusnet.paths import SHARED_DIR
     except ImportError as e:
         return None, f"VUS editing not importable: {e}"

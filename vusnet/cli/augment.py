@@ -1,11 +1,11 @@
 """``vusnet-augment``: preview VUS editing as a PNG grid (conf/augment_preview.yaml).
 
-Each row: a source image, its edit, and the edit with its labels drawn over it (instance masks orange, part
-masks blue, the set state items as text), like the paper's figure of edited results.
+Each row: a source image, its edit, and the edit with its labels drawn over it by ``augment.overlay``
+(edited cars red, part masks blue, the set state items as text), like the paper's figure of edited results.
 
     vusnet-augment                                         # 6 scenes, settings of conf/augment/vus.yaml
     vusnet-augment augment.edit.warp=forward_knn preview.num=3 preview.out=/tmp/p.png
-    vusnet-augment augment=vus_vhi                         # with VHI people (green: mask, skeleton, label)
+    vusnet-augment augment=vus_vhi                         # with VHI people (pink: mask, skeleton, label)
 """
 
 from __future__ import annotations
@@ -22,87 +22,29 @@ from vusnet.paths import CONF_DIR
 
 log = logging.getLogger(__name__)
 
-ORANGE = np.array([255, 140, 0], np.float32)
-BLUE = np.array([30, 110, 255], np.float32)
-GREEN = np.array([40, 220, 80], np.float32)
-#: COCO-17 skeleton (keypoint index pairs) drawn over people.
-COCO_SKELETON = (
-    (15, 13),
-    (13, 11),
-    (16, 14),
-    (14, 12),
-    (11, 12),
-    (5, 11),
-    (6, 12),
-    (5, 6),
-    (5, 7),
-    (6, 8),
-    (7, 9),
-    (8, 10),
-    (1, 2),
-    (0, 1),
-    (0, 2),
-    (1, 3),
-    (2, 4),
-    (3, 5),
-    (4, 6),
-)
-
-
-def draw_people(out: np.ndarray, people) -> np.ndarray:
-    """Overlay VHI people in place: mask green, box, COCO skeleton (visible keypoints green, hidden by a car
-    orange) and the interaction label (``augment.human.synth.PersonLabel``)."""
-    for p in people:
-        m = p.mask
-        out[m] = (0.6 * out[m] + 0.4 * GREEN).astype(out.dtype)
-    for p in people:
-        x, y, w, h = (int(v) for v in p.bbox)
-        cv2.rectangle(out, (x, y), (x + w - 1, y + h - 1), (40, 220, 80), 1)
-        kp = p.keypoints
-        for a, b in COCO_SKELETON:
-            if kp[a, 2] > 0 and kp[b, 2] > 0:
-                cv2.line(
-                    out,
-                    (int(round(kp[a, 0])), int(round(kp[a, 1]))),
-                    (int(round(kp[b, 0])), int(round(kp[b, 1]))),
-                    (255, 255, 255),
-                    1,
-                    cv2.LINE_AA,
-                )
-        for kx, ky, kv in kp:
-            if kv > 0:
-                cv2.circle(out, (int(round(kx)), int(round(ky))), 2, (40, 220, 80) if kv == 2 else (255, 140, 0), -1)
-        text = f"{p.label} ({p.part})"
-        cv2.putText(out, text, (x, y + h + 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 3, cv2.LINE_AA)
-        cv2.putText(out, text, (x, y + h + 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
-    return out
-
 
 def draw_labels(image: np.ndarray, labels, people=()) -> np.ndarray:
-    """Overlay instance masks (orange, edited cars only), part masks (blue), state text and the VHI people
-    (:func:`draw_people`) on a copy."""
-    from augment.vocab import STATE_ITEMS
+    """The edited cars (``augment.edit.labels.EditLabel`` of category car_uncommon: mask, part mask, state
+    text) and the VHI people (``augment.human.synth.PersonLabel``: mask, skeleton, interaction) drawn on a
+    copy of ``image`` by :func:`augment.overlay.draw_instances`."""
+    from augment.overlay import draw_instances, xywh_to_xyxy
+    from augment.vocab import CATEGORY_CAR_UNCOMMON, CATEGORY_PERSON, NUM_STATES
 
-    out = image.astype(np.float32)
-    for lab in labels:
-        if lab.category != 2:
-            continue
-        m = lab.mask & ~lab.part_mask
-        out[m] = 0.6 * out[m] + 0.4 * ORANGE
-        out[lab.part_mask] = 0.55 * out[lab.part_mask] + 0.45 * BLUE
-    out = np.clip(out, 0, 255).astype(np.uint8)
-    draw_people(out, people)
-    for lab in labels:
-        if lab.category != 2:
-            continue
-        contours, _ = cv2.findContours(lab.mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-        cv2.drawContours(out, contours, -1, (255, 140, 0), 1)
-        x, y, w, h = (int(v) for v in lab.bbox)
-        cv2.rectangle(out, (x, y), (x + w - 1, y + h - 1), (255, 200, 0), 1)
-        text = ", ".join(STATE_ITEMS[i] for i in np.flatnonzero(lab.states))
-        cv2.putText(out, text, (x, max(12, y - 4)), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 3, cv2.LINE_AA)
-        cv2.putText(out, text, (x, max(12, y - 4)), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
-    return out
+    cars = [lab for lab in labels if lab.category == CATEGORY_CAR_UNCOMMON]
+    people = list(people)
+    n = len(cars) + len(people)
+    no_states = np.zeros(NUM_STATES, np.float32)
+    empty = np.zeros(image.shape[:2], bool)
+    return draw_instances(
+        image,
+        xywh_to_xyxy([lab.bbox for lab in cars] + [p.bbox for p in people]),
+        [CATEGORY_CAR_UNCOMMON] * len(cars) + [CATEGORY_PERSON] * len(people),
+        masks=[lab.mask for lab in cars] + [p.mask for p in people],
+        part_masks=[lab.part_mask for lab in cars] + [empty] * len(people),
+        states=np.array([lab.states for lab in cars] + [no_states] * len(people)).reshape(n, NUM_STATES),
+        keypoints=[None] * len(cars) + [p.keypoints for p in people],
+        captions=[""] * len(cars) + [f"{p.label} ({p.part})" for p in people],
+    )
 
 
 def _zoom_box(labels, shape, margin=0.35, people=()):
@@ -124,7 +66,7 @@ def _zoom_box(labels, shape, margin=0.35, people=()):
 
 def preview(cfg: DictConfig) -> Path:
     from augment.edit import EditConfig, edit_scene
-    from vusnet.bench.augment import build_scene, load_real
+    from datamodules.shaded_scenes import build_scene, load_real
 
     p = cfg.preview
     edit_cfg = cfg.augment.edit
