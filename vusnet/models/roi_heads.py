@@ -1,17 +1,27 @@
-"""RoI heads of the VUS network: box + instance mask (torchvision) + part mask + state vector.
+"""RoI heads of the VUS network: box + instance mask (torchvision) + part mask + state vector (+ person
+keypoints).
 
 torchvision's ``RoIHeads.forward`` keeps the proposal-to-GT assignment (``matched_idxs``) local, so a head
 that needs per-RoI targets beyond boxes/masks cannot be bolted on from outside. This class overrides
 ``forward`` only, reusing torchvision's sampling (``select_training_samples``), box loss, mask loss,
 post-processing and mask inference; the extra ground truth (part masks, states) follows each sampled
-proposal through :func:`vusnet.models.heads.gather_per_roi`.
+proposal through :func:`vusnet.models.heads.gather_per_roi`. With a keypoint head (``person_head`` of
+the network) positive RoIs matched to a person also train torchvision's keypoint branch (its loss,
+``keypointrcnn_loss``, counts only keypoints with visibility > 0).
 """
 
 from __future__ import annotations
 
 import torch
 from torch import Tensor, nn
-from torchvision.models.detection.roi_heads import RoIHeads, fastrcnn_loss, maskrcnn_inference, maskrcnn_loss
+from torchvision.models.detection.roi_heads import (
+    RoIHeads,
+    fastrcnn_loss,
+    keypointrcnn_inference,
+    keypointrcnn_loss,
+    maskrcnn_inference,
+    maskrcnn_loss,
+)
 
 from vusnet.models.heads import gather_per_roi, part_mask_loss, state_loss
 
@@ -28,10 +38,15 @@ class VUSRoIHeads(RoIHeads):
             (input: ``state_roi_pool`` 7x7 RoIAlign features, the authors' release).
         state_on: ``all`` (every positive RoI; common cars learn the all-zero vector) or ``uncommon``.
         part_pos_weight: positive-pixel weight of L_part.
+        person_label: the person class when the heads have a keypoint branch (torchvision's
+            ``keypoint_roi_pool / keypoint_head / keypoint_predictor`` keywords): RoIs matched to a person
+            train the keypoint branch and are left out of L_state (people have no state vector). None: no
+            person class.
 
-    Training returns losses ``loss_classifier, loss_box_reg, loss_mask[, loss_part][, loss_state]``.
-    Inference adds per image ``part_masks`` (n, 1, M, M) probabilities (pasted by the transform) and
-    ``states`` (n, num_states) probabilities.
+    Training returns losses ``loss_classifier, loss_box_reg, loss_mask[, loss_part][, loss_state]
+    [, loss_keypoint]``. Inference adds per image ``part_masks`` (n, 1, M, M) probabilities (pasted by the
+    transform), ``states`` (n, num_states) probabilities and, with a keypoint branch, ``keypoints``
+    (n, K, 3) ``x, y, 1`` and ``keypoints_scores`` (n, K) for detections labelled person (zeros for others).
     """
 
     def __init__(
@@ -45,6 +60,7 @@ class VUSRoIHeads(RoIHeads):
         state_on: str = "all",
         part_pos_weight: float = 10.0,
         uncommon_label: int = 2,
+        person_label: int | None = None,
         **kwargs,
     ):
         super().__init__(*args, **kwargs)
@@ -62,6 +78,9 @@ class VUSRoIHeads(RoIHeads):
         self.state_on = state_on
         self.part_pos_weight = float(part_pos_weight)
         self.uncommon_label = uncommon_label
+        self.person_label = person_label
+        if self.has_keypoint() and person_label is None:
+            raise ValueError("VUSRoIHeads: a keypoint branch needs person_label")
 
     def _state_logits(self, features, rois, image_shapes, mask_features: Tensor) -> Tensor:
         if self.state_source == "mask_branch":
@@ -117,8 +136,46 @@ class VUSRoIHeads(RoIHeads):
             keep = None
             if self.state_on == "uncommon":
                 keep = gather_per_roi(gt_labels, pos_idx) == self.uncommon_label
+            elif self.person_label is not None:
+                keep = gather_per_roi(gt_labels, pos_idx) != self.person_label
             losses["loss_state"] = state_loss(logits, gt_states, keep)
+        if self.has_keypoint():
+            kp_loss = self._keypoint_loss(features, proposals, labels, matched_idxs, image_shapes, targets)
+            losses["loss_keypoint"] = kp_loss
         return losses
+
+    def _keypoint_loss(self, features, proposals, labels, matched_idxs, image_shapes, targets) -> Tensor:
+        """torchvision's keypoint loss on the RoIs matched to a person (cars' RoIs have no keypoints)."""
+        props, idx = [], []
+        for p, lab, m in zip(proposals, labels, matched_idxs, strict=True):
+            person = torch.where(lab == self.person_label)[0]
+            props.append(p[person])
+            idx.append(m[person])
+        logits = self.keypoint_predictor(self.keypoint_head(self.keypoint_roi_pool(features, props, image_shapes)))
+        return keypointrcnn_loss(logits, props, [t["keypoints"] for t in targets], idx)
+
+    def keypoints_of(self, features, boxes: list[Tensor], image_shapes) -> tuple[list[Tensor], list[Tensor]]:
+        """Keypoints predicted for given boxes (resized-image pixels): per image (n, K, 3) ``x, y, 1`` and
+        (n, K) scores (heatmap logits)."""
+        if sum(len(b) for b in boxes) == 0:
+            k = self.keypoint_predictor.out_channels
+            return [b.new_zeros(0, k, 3) for b in boxes], [b.new_zeros(0, k) for b in boxes]
+        logits = self.keypoint_predictor(self.keypoint_head(self.keypoint_roi_pool(features, boxes, image_shapes)))
+        return keypointrcnn_inference(logits, boxes)
+
+    def mask_branch(self, features, boxes: list[Tensor], image_shapes) -> dict[str, Tensor | None]:
+        """The multi-task (mask) branch on given boxes, concatenated over images: ``mask_features``
+        (n, 256, 14, 14) (the mask head's conv output, which the state head also reads), ``part_masks``
+        (n, M, M) part probabilities in the box frame (None without a part head) and ``states`` (n, S)
+        probabilities (None without a state head). The VHI network's vehicle and spatial streams use it."""
+        mask_features = self.mask_head(self.mask_roi_pool(features, boxes, image_shapes))
+        parts = None
+        if self.part_head:
+            parts = self.mask_predictor(mask_features)[:, self.num_classes].sigmoid()
+        states = None
+        if self.state_head is not None:
+            states = self._state_logits(features, boxes, image_shapes, mask_features).sigmoid()
+        return {"mask_features": mask_features, "part_masks": parts, "states": states}
 
     def _forward_inference(self, features, proposals, image_shapes) -> list[dict[str, Tensor]]:
         box_features = self.box_head(self.box_roi_pool(features, proposals, image_shapes))
@@ -139,4 +196,14 @@ class VUSRoIHeads(RoIHeads):
             states = self._state_logits(features, boxes, image_shapes, mask_features).sigmoid()
             for r, s in zip(result, states.split(counts, dim=0), strict=True):
                 r["states"] = s
+        if self.has_keypoint():
+            people = [lab == self.person_label for lab in labels]
+            person_boxes = [b[p] for b, p in zip(boxes, people, strict=True)]
+            kps, kp_scores = self.keypoints_of(features, person_boxes, image_shapes)
+            k = self.keypoint_predictor.out_channels
+            for r, b, p, kp, sc in zip(result, boxes, people, kps, kp_scores, strict=True):
+                r["keypoints"] = b.new_zeros(len(b), k, 3)
+                r["keypoints"][p] = kp
+                r["keypoints_scores"] = b.new_zeros(len(b), k)
+                r["keypoints_scores"][p] = sc
         return result

@@ -4,7 +4,8 @@ Mask R-CNN built by composition from torchvision parts: a (two-)backbone FPN, to
 and mask head, plus the dynamic-part mask channel and the state head (``VUSRoIHeads``). Loss (the paper's
 multi-task loss): ``L = L^p_class + L^p_reg + L^r_class + L^r_box + L^r_mask + L^r_state + L^r_part``,
 returned as ``loss_objectness, loss_rpn_box_reg, loss_classifier, loss_box_reg, loss_mask, loss_state,
-loss_part``.
+loss_part``. With ``person_head`` the network also detects people (category 3) and their COCO-17
+keypoints (torchvision's keypoint R-CNN heads and loss), adding ``loss_keypoint``.
 """
 
 from __future__ import annotations
@@ -16,11 +17,12 @@ from torch import Tensor
 from torchvision.models.detection.anchor_utils import AnchorGenerator
 from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
 from torchvision.models.detection.generalized_rcnn import GeneralizedRCNN
+from torchvision.models.detection.keypoint_rcnn import KeypointRCNNHeads, KeypointRCNNPredictor
 from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
 from torchvision.models.detection.rpn import RegionProposalNetwork, RPNHead
 from torchvision.ops import MultiScaleRoIAlign
 
-from augment.vocab import CATEGORY_CAR, CATEGORY_CAR_UNCOMMON, NUM_STATES
+from augment.vocab import CATEGORY_CAR, CATEGORY_CAR_UNCOMMON, CATEGORY_PERSON, NUM_STATES
 from vusnet.models.backbones import build_backbones, num_fpn_levels, roi_feature_names
 from vusnet.models.heads import STATE_HEADS, BoxBranchStateHead, MaskBranchStateHead
 from vusnet.models.init import backbone_state, load_matching, load_state_dict_file, to_network_keys
@@ -39,6 +41,10 @@ LOSS_NAMES = (
     "loss_state",
     "loss_part",
 )
+#: The keypoint loss of ``person_head``.
+KEYPOINT_LOSS = "loss_keypoint"
+#: Per-instance target fields that follow their instance when :meth:`VUSMaskRCNN.prepare_targets` drops some.
+INSTANCE_FIELDS = ("boxes", "labels", "masks", "part_masks", "states", "keypoints")
 
 
 class VUSMaskRCNN(GeneralizedRCNN):
@@ -62,6 +68,13 @@ class VUSMaskRCNN(GeneralizedRCNN):
         num_states: length of the state vector (12, ``augment.vocab.STATE_ITEMS``).
         state_on: ``all`` positive RoIs or ``uncommon`` ones only contribute to L_state.
         part_pos_weight: positive-pixel weight of L_part's BCE (10 in the authors' code; 1 = plain mean).
+        person_head: also detect people: the person class (``CATEGORY_PERSON``, 3; ``num_classes`` grows to
+            at least 4 and ``keep_labels`` gains it) and a COCO keypoint branch (torchvision's
+            ``KeypointRCNNHeads`` + ``KeypointRCNNPredictor`` on 14x14 RoIAlign, ``keypointrcnn_loss``,
+            visibility-aware). Person instances of the targets (with ``keypoints`` (N, K, 3)) become its
+            targets instead of being dropped. Off: the network is exactly the VUS network.
+        keypoint_layers: channels of the keypoint head's 3x3 convs (torchvision: eight of 512).
+        num_keypoints: keypoints per person (COCO: 17).
         min_size, max_size: resize of the shorter/longer image side in pixels (torchvision's 800/1333
             defaults double the CPU cost of 512 px images, so configs set them explicitly).
         box_score_thresh, box_nms_thresh, box_detections_per_img: inference post-processing.
@@ -115,9 +128,16 @@ class VUSMaskRCNN(GeneralizedRCNN):
         main_weights: str | None = None,
         aux_weights: str | None = None,
         aux_source: str = "aux",
+        person_head: bool = False,
+        keypoint_layers: tuple[int, ...] | list[int] = (512,) * 8,
+        num_keypoints: int = 17,
     ):
         if state_head not in STATE_HEADS:
             raise ValueError(f"model.state_head: expected one of {STATE_HEADS}, got {state_head!r}")
+        if person_head:
+            num_classes = max(int(num_classes), CATEGORY_PERSON + 1)
+            if keep_labels is not None and CATEGORY_PERSON not in keep_labels:
+                keep_labels = (*keep_labels, CATEGORY_PERSON)
         feats = build_backbones(backbone, backbones, fusion, aux_backbone, trainable_layers, norm)
         c = feats.out_channels
         levels = num_fpn_levels(backbone)
@@ -166,6 +186,7 @@ class VUSMaskRCNN(GeneralizedRCNN):
             part_head=part_head,
             state_head=state_module,
             state_source=state_source,
+            **self._keypoint_heads(person_head, roi_names, c, keypoint_layers, num_keypoints),
             state_roi_pool=state_pool,
             state_on=state_on,
             part_pos_weight=part_pos_weight,
@@ -175,9 +196,30 @@ class VUSMaskRCNN(GeneralizedRCNN):
         super().__init__(feats, rpn, roi_heads, transform)
         self.keep_labels = None if keep_labels is None else tuple(int(x) for x in keep_labels)
         self.part_head = part_head
+        self.person_head = person_head
         self.state_head_kind = state_head
         self.num_states = num_states
         self.initialise(weights, main_weights, aux_weights, aux_source)
+
+    @staticmethod
+    def _keypoint_heads(person_head: bool, roi_names, channels: int, layers, num_keypoints: int) -> dict:
+        """``VUSRoIHeads`` keywords of the person keypoint branch (empty without ``person_head``)."""
+        if not person_head:
+            return {}
+        layers = tuple(int(x) for x in layers)
+        return {
+            "keypoint_roi_pool": MultiScaleRoIAlign(roi_names, output_size=14, sampling_ratio=2),
+            "keypoint_head": KeypointRCNNHeads(channels, layers),
+            "keypoint_predictor": KeypointRCNNPredictor(layers[-1], num_keypoints),
+            "person_label": CATEGORY_PERSON,
+        }
+
+    @property
+    def loss_names(self) -> tuple[str, ...]:
+        """The loss terms this configuration returns in training."""
+        names = [n for n in LOSS_NAMES if not (n == "loss_part" and not self.part_head)]
+        names = [n for n in names if not (n == "loss_state" and self.state_head_kind == "none")]
+        return (*names, KEYPOINT_LOSS) if self.person_head else tuple(names)
 
     @property
     def has_aux(self) -> bool:
@@ -206,11 +248,14 @@ class VUSMaskRCNN(GeneralizedRCNN):
             warnings.warn(msg, stacklevel=3)
 
     def prepare_targets(self, targets: list[dict[str, Tensor]]) -> list[dict[str, Tensor]]:
-        """Drop instances the network does not learn (labels outside ``keep_labels``, e.g. persons) and
-        degenerate boxes (zero width or height); check the keys the enabled heads need."""
+        """Drop instances the network does not learn (labels outside ``keep_labels``, e.g. persons without
+        ``person_head``) and degenerate boxes (zero width or height); check the keys the enabled heads
+        need. ``interactions`` rows (``datamodules.sample.to_tensors``) are re-indexed to the kept instances
+        (rows naming a dropped one are dropped)."""
         out = []
         need = ["boxes", "labels", "masks"] + (["part_masks"] if self.part_head else [])
         need += ["states"] if self.state_head_kind != "none" else []
+        need += ["keypoints"] if self.person_head else []
         for i, t in enumerate(targets):
             missing = [k for k in need if k not in t]
             if missing:
@@ -227,11 +272,13 @@ class VUSMaskRCNN(GeneralizedRCNN):
                     if isinstance(v, Tensor)
                     and v.dim() > 0
                     and len(v) == n
-                    and k in ("boxes", "labels", "masks", "part_masks", "states")
+                    and k in INSTANCE_FIELDS
                     else v
                 )
                 for k, v in t.items()
             }
+            if "interactions" in t and not bool(keep.all()):
+                t["interactions"] = reindex_interactions(t["interactions"], keep)
             out.append(t)
         return out
 
@@ -239,3 +286,15 @@ class VUSMaskRCNN(GeneralizedRCNN):
         if targets is not None:
             targets = self.prepare_targets(targets)
         return super().forward(images, targets)
+
+
+def reindex_interactions(rows: Tensor, keep: Tensor) -> Tensor:
+    """``interactions`` rows ``[person, vehicle, label, part]`` after the instances where ``keep`` (N,) is
+    False were dropped: indices renumbered, rows naming a dropped instance removed."""
+    new_index = keep.long().cumsum(0) - 1
+    rows = rows.reshape(-1, 4)
+    valid = keep[rows[:, 0]] & keep[rows[:, 1]]
+    rows = rows[valid].clone()
+    rows[:, 0] = new_index[rows[:, 0]]
+    rows[:, 1] = new_index[rows[:, 1]]
+    return rows
