@@ -8,9 +8,12 @@ and :func:`render_shaded` renders it (opened parts included, as ground truth for
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import numpy as np
+
+log = logging.getLogger(__name__)
 
 
 def _car_paint(i: int) -> np.ndarray:
@@ -99,18 +102,23 @@ def load_real(models_dir: Path, parts_dir: Path | str | None, poses_dir: Path):
     """Models with part annotations ({name: (CarModel, PartAnnotation)}) and pose files ([[CarPose]]).
 
     ``parts_dir``: ``vusnet-parts/1`` files ``<model>.json``; ``None`` or ``"auto"``: every model of
-    ``models_dir`` annotated automatically (``augment.annotate``, about 0.2 s per model).
+    ``models_dir`` annotated automatically (``augment.annotate``, about 0.3 s per model); a model that
+    fails the annotator's checks is left out, with a warning naming it and the reason.
     """
     from augment.parts import load_parts
     from datamodules.apollocar3d import load_car_model, load_car_poses
 
     models = {}
     if parts_dir is None or str(parts_dir) == "auto":
-        from augment.annotate import annotate_mesh
+        from augment.annotate import annotate_checked
 
         for mp in sorted(Path(models_dir).glob("*.json")):
             m = load_car_model(mp)
-            models[m.name] = (m, annotate_mesh(m.vertices, m.faces, m.name, m.car_type)[0])
+            outcome = annotate_checked(m.vertices, m.faces, m.name, m.car_type)
+            if outcome.ok:
+                models[m.name] = (m, outcome.annotation)
+            else:
+                log.warning("%s: left out of the automatically annotated models (%s)", mp, outcome.reason)
         parts_dir = f"automatic annotations of {models_dir}"
     else:
         for p in sorted(Path(parts_dir).glob("*.json")):

@@ -223,14 +223,15 @@ def _parts_folder(models_dir, parts_dir) -> Path:
         return Path(parts_dir)
     import hashlib
 
-    from augment.annotate import annotate_mesh
+    from augment.annotate import annotate_checked
+    from augment.annotate.batch import ANNOTATOR_VERSION
     from augment.parts import save_parts
     from datamodules.apollocar3d import load_car_model
 
     files = sorted(Path(models_dir).glob("*.json"))
     if not files:
         raise SystemExit(f"{models_dir}: no car model *.json files to annotate")
-    h = hashlib.sha256()
+    h = hashlib.sha256(f"annotator {ANNOTATOR_VERSION}".encode())
     for f in files:
         h.update(f.name.encode())
         h.update(f.read_bytes())
@@ -240,7 +241,11 @@ def _parts_folder(models_dir, parts_dir) -> Path:
         tmp.mkdir(parents=True, exist_ok=True)
         for f in files:
             m = load_car_model(f)
-            save_parts(annotate_mesh(m.vertices, m.faces, m.name, m.car_type)[0], tmp / f"{m.name}.json")
+            outcome = annotate_checked(m.vertices, m.faces, m.name, m.car_type)
+            if outcome.ok:  # a model failing its checks gets no file, as with vusnet-parts annotate
+                save_parts(outcome.annotation, tmp / f"{m.name}.json")
+            else:
+                print(f"{f}: no automatic annotation ({outcome.reason})")
         try:
             tmp.rename(out)
         except OSError:

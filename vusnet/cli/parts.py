@@ -48,33 +48,29 @@ def _model_files(path: str) -> list[Path]:
 
 
 def _annotate_one(f: Path, overrides: Path, seed: int):
-    """Annotate and check one model file: ``(name, annotation, info, check result, seconds, note)``.
-
-    Raises what the model's reading or annotation raises; the batch reports it for this model only.
-    """
-    from augment.annotate import annotate_mesh, check_annotation
+    """Read, annotate and check one model file: ``(name, outcome, note)``. Raises what reading the model
+    or its override file raises; the batch reports it for this model only."""
+    from augment.annotate import annotate_checked
     from augment.parts import apply_override, load_override
     from datamodules.apollocar3d import load_car_model
 
     model = load_car_model(f)
-    t0 = time.perf_counter()
-    ann, info = annotate_mesh(model.vertices, model.faces, model.name, model.car_type, seed=seed)
-    dt = time.perf_counter() - t0
     ov = overrides / f"{model.name}.override.json"
-    note = ""
+    correct = None
     if ov.exists():
-        ann = apply_override(ann, load_override(ov), str(ov), len(model.faces))
-        note = f"  override {ov.name}"
-    result = check_annotation(ann, model.vertices, model.faces)
-    ann.checks = result.as_record()
-    return model.name, ann, info, result, dt, note
+        data = load_override(ov)
+
+        def correct(ann):
+            return apply_override(ann, data, str(ov), len(model.faces))
+
+    outcome = annotate_checked(model.vertices, model.faces, model.name, model.car_type, seed=seed, correct=correct)
+    return model.name, outcome, f"  override {ov.name}" if ov.exists() else ""
 
 
 def annotate(a: dict) -> int:
     """Annotate every model; a model that fails (unreadable, no frame, or failing its checks) is reported
     with its reason and gets no file (a stale file from an earlier run is removed, so training never
     edits it with wrong parts) unless ``keep_failed=true``; the others are written. Exit 1 if any failed."""
-    from augment.annotate import FrameError
     from augment.parts import PartAnnotationError, save_parts
     from datamodules.apollocar3d import ApolloDataError
 
@@ -86,24 +82,26 @@ def annotate(a: dict) -> int:
     for f in files:
         target = out / f"{f.stem}.json"
         try:
-            name, ann, info, result, dt, note = _annotate_one(f, overrides, a["seed"])
-        except (FrameError, PartAnnotationError, ApolloDataError, OSError) as e:
+            name, outcome, note = _annotate_one(f, overrides, a["seed"])
+        except (PartAnnotationError, ApolloDataError, OSError) as e:
             reason = f"{type(e).__name__}: {e}"
         except Exception as e:  # an annotator bug on one model must not stop the batch
             reason = f"(annotator error) {type(e).__name__}: {e}"
         else:
-            kind = "tailgate" if info["tailgate"] else "trunk lid"
-            doors = "4" if info["four_doors"] else "2"
-            verdict = "ok  " if result.ok else "FAIL"
-            print(f"{name:28s} {verdict} {dt:5.2f} s  {len(ann.parts):2d} parts ({kind}, {doors} doors){note}")
-            for p in result.problems:
-                print(f"    - {p}")
-            if result.ok or a["keep_failed"]:
-                save_parts(ann, out / f"{name}.json")
-            if result.ok:
-                continue
             target = out / f"{name}.json"
-            reason = "failed checks: " + "; ".join(result.problems)
+            ann, reason = outcome.annotation, outcome.reason
+            if ann is not None:
+                kind = "tailgate" if outcome.info["tailgate"] else "trunk lid"
+                doors = "4" if outcome.info["four_doors"] else "2"
+                verdict = "ok  " if outcome.ok else "FAIL"
+                parts = f"{len(ann.parts):2d} parts ({kind}, {doors} doors)"
+                print(f"{name:28s} {verdict} {outcome.seconds:5.2f} s  {parts}{note}")
+                for p in outcome.result.problems:
+                    print(f"    - {p}")
+                if outcome.ok or a["keep_failed"]:
+                    save_parts(ann, target)
+            if outcome.ok:
+                continue
         failed.append((f.stem, reason))
         if not a["keep_failed"] and target.exists():
             target.unlink()
