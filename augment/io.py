@@ -102,13 +102,17 @@ class _CountingFile:
 
 
 @contextlib.contextmanager
-def atomic_open(path: str | Path, mode: str = "wb", size_hint: int = 0, **open_kw) -> Iterator[IO[Any]]:
+def atomic_open(
+    path: str | Path, mode: str = "wb", size_hint: int = 0, fsync: bool = True, **open_kw
+) -> Iterator[IO[Any]]:
     """Open ``path`` for writing such that it appears complete or not at all.
 
     ``mode`` is ``"wb"`` or ``"w"`` (text, ``open_kw`` such as ``encoding``/``newline`` pass through).
     Missing parent folders are created. ``size_hint`` (bytes) is what a disk-full message reports when it
     exceeds the bytes written so far. Raises :class:`DiskFullError` on ENOSPC/EDQUOT; the target keeps its
-    previous content on any failure.
+    previous content on any failure. ``fsync=False`` keeps the temporary-file-and-rename (no reader ever
+    sees a partial file) but leaves flushing to disk to the caller: for bulk writes into a folder that is
+    itself published as a whole after one ``os.sync()`` (the synthetic world build).
     """
     if mode not in ("wb", "w"):
         raise ValueError(f"atomic_open: mode must be 'wb' or 'w', got {mode!r}")
@@ -124,7 +128,8 @@ def atomic_open(path: str | Path, mode: str = "wb", size_hint: int = 0, **open_k
         try:
             yield counting
             fh.flush()
-            os.fsync(fh.fileno())
+            if fsync:
+                os.fsync(fh.fileno())
         finally:
             fh.close()
         os.chmod(tmp, 0o666 & ~_UMASK)
@@ -137,26 +142,28 @@ def atomic_open(path: str | Path, mode: str = "wb", size_hint: int = 0, **open_k
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    _fsync_dir(path.parent)
+    if fsync:
+        _fsync_dir(path.parent)
 
 
-def write_bytes(path: str | Path, data: bytes | bytearray | memoryview) -> int:
-    """Atomically write ``data`` to ``path``; returns the number of bytes written."""
+def write_bytes(path: str | Path, data: bytes | bytearray | memoryview, fsync: bool = True) -> int:
+    """Atomically write ``data`` to ``path``; returns the number of bytes written (``fsync``: see
+    :func:`atomic_open`)."""
     data = bytes(data)
-    with atomic_open(path, "wb", size_hint=len(data)) as fh:
+    with atomic_open(path, "wb", size_hint=len(data), fsync=fsync) as fh:
         fh.write(data)
     return len(data)
 
 
-def write_text(path: str | Path, text: str, encoding: str = "utf-8") -> int:
+def write_text(path: str | Path, text: str, encoding: str = "utf-8", fsync: bool = True) -> int:
     """Atomically write ``text`` to ``path``; returns the number of bytes written."""
-    return write_bytes(path, text.encode(encoding))
+    return write_bytes(path, text.encode(encoding), fsync=fsync)
 
 
-def write_json(path: str | Path, obj: Any, **dumps_kw) -> int:
+def write_json(path: str | Path, obj: Any, fsync: bool = True, **dumps_kw) -> int:
     """Atomically write ``json.dumps(obj, **dumps_kw)``; the document is serialised before the file opens,
     so an unserialisable value leaves no file behind. Returns the number of bytes written."""
-    return write_text(path, json.dumps(obj, **dumps_kw))
+    return write_text(path, json.dumps(obj, **dumps_kw), fsync=fsync)
 
 
 def encode_image(path: str | Path, image: np.ndarray, rgb: bool = True) -> bytes:

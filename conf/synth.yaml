@@ -27,6 +27,7 @@ workers: 2               # processes; the output does not depend on it
 preview: true            # write <out>/preview.png (test images with labels drawn)
 preview_images: 6
 progress: true
+overwrite: false         # replace a world (complete, or partial from an interrupted build) already in out
 
 hydra:
   output_subdir: null

@@ -210,7 +210,8 @@ def load_car_poses(path: str | Path) -> list[CarPose]:
     return parse_car_poses(data, str(path))
 
 
-def save_car_poses(cars: list[CarPose], path: str | Path) -> None:
+def save_car_poses(cars: list[CarPose], path: str | Path, fsync: bool = True) -> None:
+    """Write a car_poses JSON atomically (``fsync``: see :func:`augment.io.atomic_open`)."""
     doc = []
     for c in cars:
         d = {"car_id": int(c.car_id), "pose": [float(x) for x in c.pose]}
@@ -219,7 +220,7 @@ def save_car_poses(cars: list[CarPose], path: str | Path) -> None:
         if c.visible_rate is not None:
             d["visible_rate"] = float(c.visible_rate)
         doc.append(d)
-    write_json(path, doc, indent=1)
+    write_json(path, doc, indent=1, fsync=fsync)
 
 
 # ---------------------------------------------------------------------------------------------- images

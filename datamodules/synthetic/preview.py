@@ -10,6 +10,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from augment.io import write_image
 from augment.overlay import draw_instances, xywh_to_xyxy
 from augment.vocab import NUM_STATES
 from datamodules.apollocar3d import read_image
@@ -64,5 +65,5 @@ def preview_sheet(
     sheet = np.concatenate(rows, axis=0)
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(out_path), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
+    write_image(out_path, sheet)
     return out_path

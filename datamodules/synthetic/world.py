@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import json
@@ -17,6 +18,7 @@ import cv2
 import numpy as np
 
 from augment.camera import APOLLO_CAMERA_5, APOLLO_IMAGE_SIZE, model_to_camera, scale_intrinsics
+from augment.io import atomic_open, write_bytes, write_json, write_text
 from augment.masks import bbox_from_mask
 from augment.parts import PartAnnotation, load_parts, save_parts
 from augment.raster import rasterize
@@ -162,7 +164,22 @@ def _backgrounds(s: WorldSettings) -> list[Path]:
 _WORKER: dict = {}
 
 
-def _init_worker(settings: WorldSettings, assets: _Assets | None = None):
+def _die_with_parent() -> None:
+    """Linux: have this worker process get SIGTERM when the process that started it dies, so a build
+    killed with SIGKILL leaves no orphaned workers (elsewhere a no-op)."""
+    import ctypes
+    import signal
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG = 1
+
+
+def _init_worker(settings: WorldSettings, assets: _Assets | None = None, worker: bool = False):
+    if worker:
+        _die_with_parent()
     _WORKER["s"] = settings
     _WORKER["assets"] = assets if assets is not None else _make_assets(settings)
     _WORKER["real_poses"] = load_real_poses(settings.poses_dir) if settings.poses_dir else None
@@ -421,24 +438,64 @@ def _write_static(out: Path, s: WorldSettings, A: _Assets) -> None:
             shutil.copyfile(src, out / "car_models_json" / f"{name}.json")
         if asset.parts.parts:
             save_parts(asset.parts, out / "parts" / f"{name}.json")
-    with (out / "car_models.csv").open("w", newline="") as fh:
+    with atomic_open(out / "car_models.csv", "w", newline="") as fh:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(["id", "name", "category"])
         for car_id in sorted(A.names):
             w.writerow([car_id, A.names[car_id], A.types[car_id]])
 
 
-def build_world(out_dir: str | Path, progress: bool = True, **settings) -> Path:
-    """Build the synthetic world into ``out_dir`` (created; must be empty or absent). Returns its path.
+#: File a world folder holds while it is being built; an interrupted build leaves it (see :func:`build_world`).
+PARTIAL_MARKER = ".vusnet-partial-world"
+
+
+class WorldExistsError(FileExistsError):
+    """``out`` already holds something; the message says what and how to replace it."""
+
+
+def _prepare_out(out: Path, overwrite: bool) -> None:
+    """Make ``out`` an empty folder marked partial; refuse to touch a folder that is not a world."""
+    if out.exists() and not out.is_dir():
+        raise WorldExistsError(f"{out}: exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()):
+        partial = (out / PARTIAL_MARKER).is_file()
+        is_world = partial or (out / "world.json").is_file()
+        if not overwrite or not is_world:
+            if partial:
+                what = f"a partial world from an interrupted build is there (marker {PARTIAL_MARKER})"
+            elif is_world:
+                what = "a complete world is already there"
+            else:
+                what = "the folder exists and is not empty (and is not a world: it is never deleted)"
+            hint = "; rerun with overwrite=true to replace it" if is_world else "; choose another out="
+            raise WorldExistsError(f"{out}: {what}{hint}")
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_text(out / PARTIAL_MARKER, "incomplete world: the build that wrote this folder did not finish\n")
+
+
+def _stop_pool(ex: ProcessPoolExecutor) -> None:
+    """Cancel what has not started and end the workers now (an interrupted build waits for none of them)."""
+    ex.shutdown(wait=False, cancel_futures=True)
+    for proc in list(getattr(ex, "_processes", {}).values()):  # no public API before Python 3.14
+        if proc.is_alive():
+            proc.terminate()
+    for proc in list(getattr(ex, "_processes", {}).values()):
+        proc.join(timeout=5)
+
+
+def build_world(out_dir: str | Path, progress: bool = True, overwrite: bool = False, **settings) -> Path:
+    """Build the synthetic world into ``out_dir``. Returns its path.
 
     ``settings`` are :class:`WorldSettings` fields. Output is byte-identical for the same settings,
-    whatever ``workers`` is.
+    whatever ``workers`` is. ``out_dir`` must be absent or empty; ``overwrite=True`` replaces a world (a
+    complete one, or a partial one an interrupted build left, marked by :data:`PARTIAL_MARKER`) but never
+    another folder. The marker is removed when the build is complete and on disk; on any error or
+    signal the worker processes are stopped and the marker stays.
     """
     s = WorldSettings.from_dict(settings)
     out = Path(out_dir)
-    if out.exists() and any(out.iterdir()):
-        raise FileExistsError(f"{out}: output folder exists and is not empty")
-    out.mkdir(parents=True, exist_ok=True)
+    _prepare_out(out, overwrite)
     t0 = time.perf_counter()
     _init_worker(s)
     A: _Assets = _WORKER["assets"]
@@ -457,12 +514,12 @@ def build_world(out_dir: str | Path, progress: bool = True, **settings) -> Path:
     def consume(r: dict) -> None:
         split, image_id = r["split"], r["image_id"]
         if split == "train":
-            (out / "images" / f"{image_id}.jpg").write_bytes(r["jpg"])
-            save_car_poses(r["cars"], out / "car_poses" / f"{image_id}.json")
+            write_bytes(out / "images" / f"{image_id}.jpg", r["jpg"], fsync=False)
+            save_car_poses(r["cars"], out / "car_poses" / f"{image_id}.json", fsync=False)
             train_ids.append(image_id)
         elif split == "test":
-            (out / "test/images" / f"{image_id}.jpg").write_bytes(r["jpg"])
-            save_car_poses(r["cars"], out / "test/car_poses" / f"{image_id}.json")
+            write_bytes(out / "test/images" / f"{image_id}.jpg", r["jpg"], fsync=False)
+            save_car_poses(r["cars"], out / "test/car_poses" / f"{image_id}.json", fsync=False)
             img_id = len(test_images) + 1
             test_images.append({"id": img_id, "file_name": f"test/images/{image_id}.jpg", "width": W, "height": H})
             car_ids = {}
@@ -486,15 +543,20 @@ def build_world(out_dir: str | Path, progress: bool = True, **settings) -> Path:
             d = out / "paired" / image_id
             d.mkdir(parents=True, exist_ok=True)
             for key in ("closed", "opened", "instance_closed", "instance_opened", "part_mask"):
-                (d / f"{key}.png").write_bytes(r[key])
-            (d / "opening.json").write_text(json.dumps(r["meta"], indent=1))
+                write_bytes(d / f"{key}.png", r[key], fsync=False)
+            write_json(d / "opening.json", r["meta"], indent=1, fsync=False)
         if bar is not None:
             bar.update(1)
 
     if s.workers > 1 and len(jobs) > 4:
-        with ProcessPoolExecutor(max_workers=s.workers, initializer=_init_worker, initargs=(s, A)) as ex:
+        ex = ProcessPoolExecutor(max_workers=s.workers, initializer=_init_worker, initargs=(s, A, True))
+        try:
             for r in ex.map(_render_job, jobs, chunksize=4):
                 consume(r)
+        except BaseException:  # an error, or vusnet.signals.Terminated on SIGTERM/SIGINT
+            _stop_pool(ex)
+            raise
+        ex.shutdown(wait=True)
     else:
         for job in jobs:
             consume(_render_job(job))
@@ -503,10 +565,9 @@ def build_world(out_dir: str | Path, progress: bool = True, **settings) -> Path:
     n_val = int(round(len(train_ids) * s.val_fraction)) if len(train_ids) > 1 else 0
     val_ids = train_ids[len(train_ids) - n_val :] if n_val else []
     tr_ids = train_ids[: len(train_ids) - n_val]
-    (out / "split" / "train.txt").write_text("".join(f"{i}.jpg\n" for i in tr_ids))
-    (out / "split" / "val.txt").write_text("".join(f"{i}.jpg\n" for i in val_ids))
-    (out / "test" / "split").mkdir(exist_ok=True)
-    (out / "test" / "split" / "test.txt").write_text("".join(f"{Path(im['file_name']).name}\n" for im in test_images))
+    write_text(out / "split" / "train.txt", "".join(f"{i}.jpg\n" for i in tr_ids))
+    write_text(out / "split" / "val.txt", "".join(f"{i}.jpg\n" for i in val_ids))
+    write_text(out / "test" / "split" / "test.txt", "".join(f"{Path(im['file_name']).name}\n" for im in test_images))
     coco = {
         "info": {
             "description": "vusnet synthetic world, VUS-format test split (3D-rendered uncommon states)",
@@ -517,12 +578,12 @@ def build_world(out_dir: str | Path, progress: bool = True, **settings) -> Path:
         "categories": [dict(c) for c in CATEGORIES],
         "annotations": annotations,
     }
-    (out / "vus_test.json").write_text(json.dumps(coco, separators=(",", ":")))
+    write_json(out / "vus_test.json", coco, separators=(",", ":"))
     settings_doc = asdict(s)
     settings_doc.pop("workers")
-    (out / "world.json").write_text(
-        json.dumps({"format": WORLD_FORMAT_VERSION, "settings": settings_doc}, indent=1, default=list)
-    )
+    write_json(out / "world.json", {"format": WORLD_FORMAT_VERSION, "settings": settings_doc}, indent=1, default=list)
+    os.sync()  # the bulk files above were written without fsync: flush them before the world counts as whole
+    (out / PARTIAL_MARKER).unlink()
     log.info(
         "synthetic world: %d train/val + %d test images in %.1f s -> %s",
         len(train_ids),
