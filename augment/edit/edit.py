@@ -72,14 +72,30 @@ def _tick(timings: dict, stage: str, t0: float) -> float:
     return t
 
 
-def _own_pixels(car, K: np.ndarray, height: int, width: int) -> int:
-    """Pixels the car covers when rendered alone (inside the image), in its projected window."""
-    P = posed_vertices(car)
-    crop = projected_crop(P, K, height, width)
+def _own_pixels(car, K: np.ndarray, height: int, width: int, P: np.ndarray | None = None, crop=None) -> int:
+    """Pixels the car covers when rendered alone (inside the image), in its projected window (``P``: its
+    posed vertices, ``crop``: that window, when the caller has them)."""
+    P = posed_vertices(car) if P is None else P
+    crop = projected_crop(P, K, height, width) if crop is None else crop
     if crop.empty():
         return 0
     r = rasterize(P, model_data(car).faces, crop.shift_K(K), crop.height, crop.width)
     return int((r.face_id >= 0).sum())
+
+
+def _windows_alone(windows: list) -> list[bool]:
+    """For each car's projected window (a ``Crop``, or None for a car that draws nothing), whether no other
+    car's window meets it: then no other car can hide any of its pixels."""
+    alone = []
+    for i, a in enumerate(windows):
+        alone.append(
+            a is not None
+            and not any(
+                b is not None and j != i and a.x0 < b.x1 and b.x0 < a.x1 and a.y0 < b.y1 and b.y0 < a.y1
+                for j, b in enumerate(windows)
+            )
+        )
+    return alone
 
 
 def car_stats(scene: Scene, state: Raster, own_pixels_min: float | None = None) -> list[CarStats]:
@@ -87,16 +103,24 @@ def car_stats(scene: Scene, state: Raster, own_pixels_min: float | None = None) 
 
     ``own_pixels_min``: cars in front of the camera with at least this many visible pixels are also
     rendered alone, for ``CarStats.own_pixels`` (the occlusion filter ``min_visible_fraction``); the others
-    keep ``own_pixels = 0`` (unknown). None: no car is.
+    keep ``own_pixels = 0`` (unknown). None: no car is. A car whose projected window meets no other car's
+    is not rendered again: nothing can hide it, so its own pixels are its visible pixels.
     """
     H, W = scene.size
     pix, starts = pixels_by_car(state.mesh_id, len(scene.cars))
     counts = np.diff(starts)
     face_flat = state.face_id.ravel()
+    posed = [posed_vertices(car) for car in scene.cars]
+    # Projected windows (a car crossing the camera plane may cover anything; one behind it, nothing).
+    windows = []
+    for P in posed:
+        front = P[:, 2] >= DEFAULT_NEAR
+        windows.append(None if not front.any() else projected_crop(P, scene.K, H, W))
+    alone = _windows_alone(windows)
     out = []
     for i, car in enumerate(scene.cars):
         data = model_data(car)
-        P = posed_vertices(car)
+        P = posed[i]
         z = P[:, 2]
         behind = bool((z < DEFAULT_NEAR).all())
         if behind:
@@ -119,7 +143,7 @@ def car_stats(scene: Scene, state: Raster, own_pixels_min: float | None = None) 
             ign = float(scene.ignore_mask.ravel()[pix[starts[i] : starts[i + 1]]].mean())
         own_px = 0
         if own_pixels_min is not None and car.parts is not None and trunc < 1.0 and counts[i] >= own_pixels_min:
-            own_px = _own_pixels(car, scene.K, H, W)
+            own_px = int(counts[i]) if alone[i] else _own_pixels(car, scene.K, H, W, P, windows[i])
         out.append(
             CarStats(
                 visible_pixels=int(counts[i]),
