@@ -37,6 +37,7 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
 from augment.io import write_json
+from vusnet.cli.extras import instantiate_loggers, print_config
 from vusnet.config_checks import check_train_config
 from vusnet.paths import CONF_DIR
 from vusnet.signals import Terminated, handled, reset_deferral
@@ -174,6 +175,8 @@ def train(cfg: DictConfig) -> dict[str, float]:
     from vusnet.checkpoints import AtomicCheckpointIO, SaveOnTerminate
 
     check_train_config(cfg)
+    if _global_rank() == 0:
+        print_config(cfg)
     L.seed_everything(cfg.seed, workers=True)
     output_dir = Path(cfg.paths.output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
@@ -196,6 +199,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
         started=time.strftime("%Y-%m-%d %H:%M:%S"),
         resumed_from=str(ckpt_path) if ckpt_path else None,
         resumed_at_step=step if ckpt_path else None,
+        tags=list(cfg.get("tags") or []),
     )
     _export_job_argv(output_dir)
 
@@ -203,7 +207,9 @@ def train(cfg: DictConfig) -> dict[str, float]:
     datamodule = instantiate(cfg.data)
     model = instantiate(cfg.model)
     callbacks = _instantiate_all(cfg.get("callbacks"))
-    loggers = _instantiate_all(cfg.get("logger"))
+    loggers = instantiate_loggers(cfg.get("logger"))
+    if not loggers:  # logger=none, debug=...: Lightning refuses a learning-rate monitor without a logger
+        callbacks = [c for c in callbacks if not isinstance(c, L.pytorch.callbacks.LearningRateMonitor)]
     ckpt_dir = next((Path(c.dirpath) for c in callbacks if getattr(c, "dirpath", None)), output_dir / "checkpoints")
     on_terminate = SaveOnTerminate(ckpt_dir)
     plugins = list(cfg.trainer.get("plugins") or []) + [AtomicCheckpointIO()]
@@ -229,8 +235,11 @@ def train(cfg: DictConfig) -> dict[str, float]:
         write_status(output_dir, "completed", global_step=int(trainer.global_step), epoch=int(trainer.current_epoch))
         print(f"\nrun folder:   {output_dir}")
         print(f"checkpoints:  {ckpt_dir}")
-        if loggers:
-            print(f"tensorboard:  tensorboard --logdir {loggers[0].log_dir}")
+        for lg in loggers:
+            if type(lg).__name__ == "TensorBoardLogger":
+                print(f"tensorboard:  tensorboard --logdir {lg.log_dir}")
+            else:
+                print(f"{type(lg).__name__ + ':':13s} {lg.log_dir or lg.save_dir}")
         print(f"metrics:      {output_dir / 'metrics.json'}")
         shown = {k: v for k, v in metrics.items() if k.split("/", 1)[-1] in HEADLINE_METRICS}
         for k in sorted(shown):
