@@ -35,6 +35,12 @@ bench: install
 	$(BIN)/vusnet-bench augment fidelity=true out=outputs/bench/augment.json
 	$(BIN)/vusnet-bench vhi out=outputs/bench/vhi.json
 	$(BIN)/vusnet-bench train out=outputs/bench/train.json
+	$(BIN)/vusnet-bench pipeline out=outputs/bench/pipeline.json
+
+# On a CUDA machine: the paper's model at 1333x1068, bf16, fed by 8 workers editing on the fly (<= 8 min).
+# Without a GPU it says so and exits 0.
+gpu-check: install
+	$(BIN)/vusnet-bench gpu out=outputs/bench/gpu.json
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -71,9 +71,10 @@ def augment_edit(name: str) -> dict | None:
     return None if edit is None else dict(edit)
 
 
-def bench_world(images: int, cars: int, seed: int = 0, cache_root: Path | None = None) -> Path:
+def bench_world(images: int, cars: int, seed: int = 0, cache_root: Path | None = None, workers: int = 1) -> Path:
     """A synthetic ApolloCar3D-format tree at 3384 x 2710 (JPEG, quality 95), ``cars`` +- 1 cars per image,
-    every image in the train split; built once and cached."""
+    every image in the train split; built once (by ``workers`` processes, the same world whatever their
+    number) and cached."""
     from datamodules.synthetic import ensure_world
 
     settings = {
@@ -83,7 +84,7 @@ def bench_world(images: int, cars: int, seed: int = 0, cache_root: Path | None =
         "cars_per_image": (max(1, cars - 1), cars + 1),
         "val_fraction": 0.0,
         "seed": int(seed),
-        "workers": 1,
+        "workers": int(workers),
     }
     return Path(ensure_world(settings, cache_root=cache_root or OUTPUTS_DIR / "cache" / "bench_pipeline"))
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-BENCHMARKS = ("raster", "augment", "vhi", "train", "pipeline")
+BENCHMARKS = ("raster", "augment", "vhi", "train", "pipeline", "gpu")
 
 
 def main(argv: list[str] | None = None) -> None:
