@@ -41,5 +41,7 @@ OUTPUTS_DIR = output_root()
 _BESIDE = source_root() or Path(os.environ.get("VUSNET_ROOT") or os.getcwd())
 SHARED_DIR = Path(os.environ.get("VUSNET_SHARED") or _BESIDE.parent / "shared")
 
-# `${vusnet_outputs:}` in the configs: the same folder as output_root(), one definition for both.
+# `${vusnet_outputs:}` and `${vusnet_shared:}` in the configs: the same folders as output_root() and
+# SHARED_DIR, one definition for Python and YAML.
 OmegaConf.register_new_resolver("vusnet_outputs", lambda: str(output_root()), replace=True)
+OmegaConf.register_new_resolver("vusnet_shared", lambda: str(SHARED_DIR), replace=True)

@@ -5,22 +5,24 @@ ahead as their pose says. Cars whose model is not in ``models_dir`` are drawn wi
 the same type (outlined in the legend as "stand-in").
 
     vusnet-render-poses [models_dir=DIR] [poses_dir=DIR] [out=outputs/poses_preview.png] [num=6] [width=846]
+
+A Hydra app (conf/render_poses.yaml): the options are config keys, ``hydra.run.dir=...`` and ``-m`` work.
 """
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import cv2
+import hydra
 import numpy as np
+from omegaconf import DictConfig
 
 from augment import camera as cam
 from augment.raster import Raster, rasterize
 from datamodules.apollo_models import APOLLO_CAR_MODELS
 from datamodules.apollocar3d import load_car_model, load_car_poses
-from vusnet.bench.common import parse_kv
-from vusnet.paths import SHARED_DIR, output_root
+from vusnet.paths import CONF_DIR
 
 
 def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -79,22 +81,15 @@ def render_pose_file(pose_path: Path, models: dict[int, object], by_type: dict[s
     return img
 
 
-def main(argv: list[str] | None = None) -> Path:
-    opts = parse_kv(
-        list(sys.argv[1:] if argv is None else argv),
-        {
-            "models_dir": str(SHARED_DIR / "apollocar3d" / "car_models_json"),
-            "poses_dir": str(SHARED_DIR / "apollocar3d" / "car_poses"),
-            "out": str(output_root() / "poses_preview.png"),
-            "num": 6,
-            "width": 846,
-        },
-    )
-    models_dir, poses_dir = Path(opts["models_dir"]), Path(opts["poses_dir"])
+def render_poses(
+    models_dir: str | Path, poses_dir: str | Path, out: str | Path, num: int = 6, width: int = 846
+) -> Path:
+    """A sheet of the first ``num`` pose files of ``poses_dir``, tiles ``width`` pixels wide; returns ``out``."""
+    models_dir, poses_dir = Path(models_dir), Path(poses_dir)
     if not models_dir.is_dir() or not poses_dir.is_dir():
         raise SystemExit(
             f"need ApolloCar3D car models and car_poses: {models_dir} / {poses_dir} not found "
-            "(pass models_dir=... poses_dir=...)"
+            "(set models_dir=... poses_dir=...)"
         )
     name_to_id = {name: i for i, (name, _) in APOLLO_CAR_MODELS.items()}
     models, by_type = {}, {}
@@ -102,17 +97,25 @@ def main(argv: list[str] | None = None) -> Path:
         m = load_car_model(p)
         models[name_to_id.get(m.name, -1 - len(models))] = m
         by_type.setdefault(m.car_type, m)
-    size = (opts["width"], int(round(opts["width"] * cam.APOLLO_IMAGE_SIZE[1] / cam.APOLLO_IMAGE_SIZE[0])))
-    files = sorted(poses_dir.glob("*.json"))[: opts["num"]]
+    width = int(width)
+    size = (width, int(round(width * cam.APOLLO_IMAGE_SIZE[1] / cam.APOLLO_IMAGE_SIZE[0])))
+    files = sorted(poses_dir.glob("*.json"))[: int(num)]
+    if not models or not files:
+        raise SystemExit(f"need car model JSON files in {models_dir} and car_poses JSON files in {poses_dir}")
     tiles = [render_pose_file(p, models, by_type, size) for p in files]
     while len(tiles) % 2:
         tiles.append(np.full_like(tiles[0], 128))
     sheet = np.concatenate([np.concatenate(tiles[i : i + 2], axis=1) for i in range(0, len(tiles), 2)], axis=0)
-    out = Path(opts["out"])
+    out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(out), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
     print(f"wrote {out} ({len(files)} real pose files; * = stand-in model of the same type)")
     return out
+
+
+@hydra.main(config_path=str(CONF_DIR), config_name="render_poses", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    render_poses(cfg.models_dir, cfg.poses_dir, cfg.out, cfg.num, cfg.width)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,17 @@
+# vusnet-bench augment: VUS editing per edited vehicle by stage; fidelity=true adds PSNR / SSIM of edits
+# against 3D-rendered openings (fidelity_source=synthetic|real|both).
+name: augment
+repeat: 3
+train_width: 1333
+speed: true
+fidelity: false
+files: 6
+fidelity_source: synthetic
+pairs: 24
+fidelity_resolution: 846x677
+world_models: synthetic
+world: ""  # an existing paired world (skips the build)
+models_dir: ${vusnet_shared:}/apollocar3d/car_models_json
+parts_dir: auto
+poses_dir: ${vusnet_shared:}/apollocar3d/car_poses
+out: ""
