@@ -179,6 +179,13 @@ def _die_with_parent() -> None:
 
 def _init_worker(settings: WorldSettings, assets: _Assets | None = None, worker: bool = False):
     if worker:
+        import signal
+
+        # A forked worker inherits the parent's handlers (vusnet.signals raises on SIGTERM, which a worker's
+        # job loop would catch and go on): the parent stops the workers, so SIGTERM ends one at once and
+        # Ctrl-C (sent to the whole process group) is left to the parent.
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         _die_with_parent()
     _WORKER["s"] = settings
     _WORKER["assets"] = assets if assets is not None else _make_assets(settings)
@@ -476,11 +483,12 @@ def _prepare_out(out: Path, overwrite: bool) -> None:
 
 def _stop_pool(ex: ProcessPoolExecutor) -> None:
     """Cancel what has not started and end the workers now (an interrupted build waits for none of them)."""
+    procs = list((getattr(ex, "_processes", None) or {}).values())  # no public API before Python 3.14
     ex.shutdown(wait=False, cancel_futures=True)
-    for proc in list(getattr(ex, "_processes", {}).values()):  # no public API before Python 3.14
+    for proc in procs:
         if proc.is_alive():
             proc.terminate()
-    for proc in list(getattr(ex, "_processes", {}).values()):
+    for proc in procs:
         proc.join(timeout=5)
 
 
