@@ -491,9 +491,10 @@ class ApolloCar3DTree:
         """(H, W) bool, True where the image is to be ignored; None when the tree has no ignore mask."""
         if sample.ignore_mask_path is None:
             return None
-        m = cv2.imread(str(sample.ignore_mask_path), cv2.IMREAD_GRAYSCALE)
-        if m is None:
-            raise ApolloDataError(f"{sample.ignore_mask_path}: unreadable ignore mask")
+        try:
+            m = strict_read_image(sample.ignore_mask_path, cv2.IMREAD_GRAYSCALE)
+        except ImageReadError as e:
+            raise ApolloDataError(f"{e} (ignore mask)") from None
         return m > 127
 
     @staticmethod

@@ -14,6 +14,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from augment.io import ImageReadError
+from augment.io import read_image as strict_read_image
 from augment.vocab import CATEGORY_CAR
 from datamodules.apollocar3d import ApolloDataError, read_image
 from datamodules.sample import Instance, Sample
@@ -22,9 +24,10 @@ CAR_LABEL_ID = 26
 
 
 def _read_ids(path: Path) -> np.ndarray:
-    ids = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if ids is None:
-        raise ApolloDataError(f"{path}: unreadable instance id image")
+    try:
+        ids = strict_read_image(path, cv2.IMREAD_UNCHANGED, rgb=False)
+    except ImageReadError as e:
+        raise ApolloDataError(f"{e} (instance id image)") from None
     if ids.ndim != 2:
         raise ApolloDataError(f"{path}: instance id image must have one channel, got shape {ids.shape}")
     return ids.astype(np.int64)

@@ -252,3 +252,28 @@ def test_tree_skips_image_with_bad_car_poses_and_keeps_the_rest(tmp_path):
     assert [s.image_id for s in tree.samples] == ["a"] and tree.skipped == {"bad_car_poses": 1}
     with pytest.raises(ApolloDataError, match=r"b\.json: car 0: field 'area'"):
         ApolloCar3DTree(root, split="all", strict=True)
+
+
+def test_every_dataset_image_goes_through_the_strict_reader(tmp_path):
+    """Instance-id PNGs (Cityscapes/KITTI) and ApolloCar3D ignore masks: a cut file is refused by name."""
+    import cv2
+
+    from datamodules.apollocar3d import ApolloCar3DTree
+    from datamodules.instance_png import _read_ids
+
+    ids = np.zeros((H, W), np.uint16)
+    ids[5:20, 5:30] = 26001
+    p = tmp_path / "ids.png"
+    assert cv2.imwrite(str(p), ids)
+    assert _read_ids(p).max() == 26001
+    p.write_bytes(p.read_bytes()[:-30])
+    with pytest.raises(ApolloDataError, match=rf"{p}: unreadable image \(truncated PNG.*\(instance id image\)"):
+        _read_ids(p)
+    root = _tree(tmp_path, "2304.5 2305.9 1686.2 1354.9")
+    (root / "ignore_mask").mkdir()
+    mask = root / "ignore_mask" / "a.jpg"
+    data = write_jpeg(mask, noise_image(H, W))
+    mask.write_bytes(data[: len(data) // 2])
+    tree = ApolloCar3DTree(root, split="all")
+    with pytest.raises(ApolloDataError, match=rf"{mask}: unreadable image \(truncated JPEG.*\(ignore mask\)"):
+        tree.load_ignore_mask(tree.samples[0])

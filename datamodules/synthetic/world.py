@@ -18,7 +18,8 @@ import cv2
 import numpy as np
 
 from augment.camera import APOLLO_CAMERA_5, APOLLO_IMAGE_SIZE, model_to_camera, scale_intrinsics
-from augment.io import atomic_open, write_bytes, write_json, write_text
+from augment.io import ImageReadError, atomic_open, write_bytes, write_json, write_text
+from augment.io import read_image as strict_read_image
 from augment.masks import bbox_from_mask
 from augment.parts import PartAnnotation, load_parts, save_parts
 from augment.raster import rasterize
@@ -657,10 +658,10 @@ def load_pair(pair_dir: str | Path) -> PairedSample:
     meta = json.loads(meta_path.read_text())
 
     def mask(name):
-        m = cv2.imread(str(d / f"{name}.png"), cv2.IMREAD_GRAYSCALE)
-        if m is None:
-            raise FileNotFoundError(f"{d / name}.png: missing or unreadable")
-        return m > 127
+        try:
+            return strict_read_image(d / f"{name}.png", cv2.IMREAD_GRAYSCALE) > 127
+        except ImageReadError as e:
+            raise FileNotFoundError(str(e)) from None
 
     return PairedSample(
         pair_id=meta["pair_id"],

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import statistics
 import time
 from collections.abc import Callable
@@ -58,8 +57,9 @@ def print_table(header: list[str], rows: list[list]) -> None:
 
 
 def write_json(result: dict, name: str, out: str | None = None) -> Path:
+    from augment.io import write_json as atomic_write_json
+
     path = Path(out) if out else output_root() / "bench" / f"{name}.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(result, indent=2, sort_keys=True))
+    atomic_write_json(path, result, indent=2, sort_keys=True)
     print(f"wrote {path}")
     return path
