@@ -146,3 +146,46 @@ def test_weight_init_and_train_ckpt_path_use_the_loader(tmp_path):
     with pytest.raises(CheckpointError) as ei:
         load_state_dict_file(bad)
     _assert_clear(ei.value, bad, "truncated")
+
+
+def test_disk_budget_keeps_the_newest_epochs_and_a_weights_only_best(tmp_path):
+    """The default callbacks (conf/callbacks/default.yaml) on a 4-epoch toy fit: epoch checkpoints are
+    rotated to the newest 2, best.ckpt holds weights only, last.ckpt is the one to resume from."""
+    import lightning as L
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+
+    from tests.toy_lightning import ToyModule
+    from vusnet.checkpoints import AtomicCheckpointIO
+    from vusnet.paths import CONF_DIR
+
+    cfg = OmegaConf.load(CONF_DIR / "callbacks" / "default.yaml")
+    cfg = OmegaConf.merge(
+        {"paths": {"output_dir": str(tmp_path)}, "optimized_metric": "val/score"}, {"callbacks": cfg}
+    ).callbacks
+    callbacks = [instantiate(c) for name, c in cfg.items() if name != "lr_monitor"]
+
+    class Scored(ToyModule):
+        def validation_step(self, batch, index):
+            self.log("val/score", float(self.current_epoch == 1))  # best at epoch 1
+
+    torch.manual_seed(0)
+    data = torch.utils.data.DataLoader(torch.randn(8, 4), batch_size=2)
+    trainer = L.Trainer(
+        max_epochs=4,
+        logger=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        plugins=[AtomicCheckpointIO()],
+        callbacks=callbacks,
+    )
+    trainer.fit(Scored(), data, data)
+    ckpt_dir = tmp_path / "checkpoints"
+    assert sorted(p.name for p in ckpt_dir.iterdir()) == ["best.ckpt", "epoch002.ckpt", "epoch003.ckpt", "last.ckpt"]
+    best = read_checkpoint(ckpt_dir / "best.ckpt")
+    assert best["epoch"] == 1 and "optimizer_states" not in best
+    full = read_checkpoint(ckpt_dir / "epoch003.ckpt", require=RESUME_KEYS)
+    sizes = {p.name: p.stat().st_size for p in ckpt_dir.iterdir()}
+    assert sizes["best.ckpt"] < sizes["epoch003.ckpt"]
+    assert full["epoch"] == 3
+    assert newest_resumable(ckpt_dir)[0] in (ckpt_dir / "last.ckpt", ckpt_dir / "epoch003.ckpt")

@@ -1,5 +1,7 @@
-# last.ckpt every `every_n_train_steps` steps (a killed run loses at most that many), one checkpoint per
-# epoch, and the best by the optimised metric.
+# last.ckpt every `every_n_train_steps` steps (a killed run loses at most that many), a checkpoint per
+# epoch of which the newest `epoch_checkpoint.save_top_k` are kept (-1: all, 0: none), and the best by the
+# optimised metric as weights only (what eval, predict and weight initialisation need; half the size, not
+# resumable). Disk: see "Disk budget" in the README.
 step_checkpoint:
   _target_: lightning.pytorch.callbacks.ModelCheckpoint
   dirpath: ${paths.output_dir}/checkpoints
@@ -12,7 +14,9 @@ epoch_checkpoint:
   filename: "epoch{epoch:03d}"
   auto_insert_metric_name: false
   every_n_epochs: 1
-  save_top_k: -1
+  monitor: epoch          # "the newest N": ranked by epoch number
+  mode: max
+  save_top_k: 2
 best_checkpoint:
   _target_: lightning.pytorch.callbacks.ModelCheckpoint
   dirpath: ${paths.output_dir}/checkpoints
@@ -20,6 +24,7 @@ best_checkpoint:
   monitor: ${optimized_metric}
   mode: max
   save_top_k: 1
+  save_weights_only: true
   enable_version_counter: false
 lr_monitor:
   _target_: lightning.pytorch.callbacks.LearningRateMonitor
