@@ -115,3 +115,59 @@ def test_compare_comparison_table_rows_in_the_papers_order(tmp_path):
         "| Mask-RCNN + Existing Data | 0.751 | missing |",
         "| Our Network + Our Data | 0.862 | 0.815 |",
     ]
+
+
+def _seed_run(d, exp, seed, metrics, status=None, lr=0.002):
+    """A sweep job of ``experiment=exp seed=S``: the seed is in its overrides and its config."""
+    (d / ".hydra").mkdir(parents=True)
+    (d / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump([f"experiment={exp}", f"seed={seed}"]))
+    cfg = {
+        "seed": seed,
+        "data": {"seed": seed, "world": {"num_images": 200}},
+        "model": {"lr": lr},
+        "paths": {"output_dir": str(d)},
+    }
+    (d / ".hydra" / "config.yaml").write_text(yaml.safe_dump(cfg))
+    if metrics is not None:
+        (d / "metrics.json").write_text(json.dumps(metrics))
+    if status is not None:
+        (d / "status.json").write_text(json.dumps(status))
+
+
+def test_runs_differing_only_by_seed_share_a_row_with_mean_std_and_n(tmp_path, capsys):
+    sweep = tmp_path / "sweep"
+    # envmap_off over 3 seeds: bbox 0.5, 0.6, 0.7 -> mean 0.6, sample std 0.1; segm only in two -> n=2
+    _seed_run(sweep / "0", "envmap_off", 0, {"test/bbox_map": 0.5, "test/segm_map": 0.2})
+    _seed_run(sweep / "1", "envmap_off", 1, {"test/bbox_map": 0.6})
+    _seed_run(sweep / "2", "envmap_off", 2, {"test/bbox_map": 0.7, "test/segm_map": 0.3})
+    # envmap_on over 2 seeds, one of them failed: n=1, std 0
+    _seed_run(sweep / "3", "envmap_on", 0, {"test/bbox_map": 0.8})
+    _seed_run(sweep / "4", "envmap_on", 1, None, {"status": "failed", "error": "RuntimeError: boom"})
+    # same experiment, another learning rate: not a seed of the first row
+    _seed_run(sweep / "5", "envmap_off", 0, {"test/bbox_map": 0.1}, lr=0.02)
+    lines = compare([str(sweep), "--metrics", "test/bbox_map,test/segm_map"]).splitlines()
+    assert lines[0] == "| Fine-Grained Vehicle Perception | test/bbox_map | test/segm_map |"
+    rows = {line.split(" | ")[0][2:]: line for line in lines[2:]}
+    assert len(rows) == 3
+    off = next(v for k, v in rows.items() if k.startswith("envmap_off") and "lr" not in k)
+    assert off.endswith("| 0.600 ± 0.100 (n=3) | 0.250 ± 0.071 (n=2) |")
+    assert rows["envmap_on"] == "| envmap_on | 0.800 ± 0.000 (n=1) | missing |"
+    other_lr = next(v for k, v in rows.items() if k.startswith("envmap_off") and v != off)
+    assert other_lr.endswith("| 0.100 | missing |")  # a single run: a plain value
+    out = capsys.readouterr().out
+    assert "envmap_on: seeds 0, 1; 1 of 2 completed" in out
+    assert "seeds 0, 1, 2; 3 of 3 completed" in out
+    csv_rows = list(csv.reader((sweep / "compare.csv").open()))
+    assert len(csv_rows) == 4 and any("0.600 ± 0.100 (n=3)" in r for r in csv_rows)
+    assert (sweep / "compare.png").stat().st_size > 1000
+    # --per-seed: one row per run again
+    lines = compare([str(sweep), "--metrics", "test/bbox_map", "--per-seed"]).splitlines()
+    assert len(lines) == 2 + 6 and "| 0.500 |" in "\n".join(lines)
+
+
+def test_a_seed_row_of_which_no_run_completed_keeps_the_state(tmp_path):
+    sweep = tmp_path / "sweep"
+    _seed_run(sweep / "0", "size_5k", 0, None, {"status": "failed", "error": "x"})
+    _seed_run(sweep / "1", "size_5k", 1, None, {"status": "failed", "error": "y"})
+    lines = compare([str(sweep), "--metrics", "test/bbox_map"]).splitlines()
+    assert lines[2:] == ["| size_5k | failed |"]

@@ -17,6 +17,10 @@ table with the state match also shows what the all-closed predictor scores and t
 environment-map tables), ``size`` (runs with their number of training images; the plot is metric against
 size). Rows are named by each experiment's ``paper.row`` (e.g. "Mask-RCNN + Our Data"), else by the
 experiment or the overrides.
+
+Runs that differ only by seed (same overrides and configuration but ``seed``) share one row: each cell
+reads ``mean ± std (n=k)`` over the k runs of the row that completed (sample standard deviation), and the
+plot draws the mean with +- one standard deviation; ``--per-seed`` keeps one row per run.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ import argparse
 import csv
 import json
 import math
+import statistics
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -98,6 +103,11 @@ class Run:
     overrides: list[str] = field(default_factory=list)
     status: dict = field(default_factory=dict)  # status.json (status, error, ...); {} for older runs
     unreadable: str | None = None  # "FILE: reason" when one of the run's files cannot be read
+    # A row of runs that differ only by seed (:func:`group_seeds`): ``metrics`` holds the means over the
+    # completed members, ``std`` the sample standard deviations and ``n`` the counts per metric.
+    members: list = field(default_factory=list)
+    std: dict = field(default_factory=dict)
+    n: dict = field(default_factory=dict)
 
     @property
     def state(self) -> str:
@@ -240,10 +250,68 @@ def differing_values(runs: list[Run]) -> dict[str, list]:
     return out
 
 
-def _cell(v) -> str:
+def _cell(v, std: float | None = None, n: int | None = None) -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "missing"
-    return f"{v:.3f}"
+    return f"{v:.3f}" if n is None else f"{v:.3f} ± {std:.3f} (n={n})"
+
+
+def _is_seed(key: str) -> bool:
+    """``seed`` or a nested ``*.seed`` (an override's or a flattened config key)."""
+    return key.lstrip("+~").split(".")[-1] == "seed"
+
+
+def _seedless(overrides: list[str]) -> list[str]:
+    return [o for o in overrides if not _is_seed(o.split("=", 1)[0])]
+
+
+def _group_key(run: Run) -> str:
+    """What must agree for runs to share a row: the overrides and the configuration, seeds aside."""
+    flat = _flatten(run.config)
+    config = {k: v for k, v in flat.items() if not _is_seed(k) and not k.startswith(("paths.", "hydra."))}
+    return json.dumps([sorted(_seedless(_own_overrides(run))), config], sort_keys=True, default=str)
+
+
+def group_seeds(runs: list[Run]) -> list[Run]:
+    """One row per set of runs that differ only by seed: the mean, sample standard deviation and count over
+    the members that completed, per metric (a metric only some logged counts those). A single run stays
+    as it is; a set of which no member completed keeps the first member's state."""
+    groups: dict[str, list[Run]] = {}
+    for r in runs:
+        key = "unreadable:" + str(r.path) if r.unreadable is not None else _group_key(r)
+        groups.setdefault(key, []).append(r)
+    out = []
+    for members in groups.values():
+        if len(members) == 1:
+            out.append(members[0])
+            continue
+        done = [m for m in members if m.metrics is not None]
+        first = members[0]
+        row = Run(
+            path=first.path,
+            name="",
+            metrics=None,
+            config=first.config,
+            overrides=_seedless(first.overrides),
+            status=first.status,
+            members=members,
+        )
+        if done:
+            row.metrics = {}
+            for k in sorted(set().union(*(m.metrics for m in done))):
+                vals = [m.metrics.get(k) for m in done]
+                vals = [float(v) for v in vals if isinstance(v, int | float) and math.isfinite(v)]
+                if vals:
+                    row.metrics[k] = statistics.fmean(vals)
+                    row.std[k] = statistics.stdev(vals) if len(vals) > 1 else 0.0
+                    row.n[k] = len(vals)
+        out.append(row)
+    _name_runs(out)
+    return out
+
+
+def _seeds(run: Run) -> list[str]:
+    return [next((o.split("=", 1)[1] for o in m.overrides if _is_seed(o.split("=", 1)[0])), "?") for m in run.members]
 
 
 def train_size(run: Run) -> int | None:
@@ -264,7 +332,7 @@ def table_rows(runs: list[Run], columns: list[tuple[str, str]]) -> list[list]:
         if r.metrics is None:
             rows.append([r.name] + [r.state] * len(columns))
         else:
-            rows.append([r.name] + [_cell(r.metrics.get(key)) for _, key in columns])
+            rows.append([r.name] + [_cell(r.metrics.get(key), r.std.get(key), r.n.get(key)) for _, key in columns])
     return rows
 
 
@@ -293,24 +361,32 @@ def plot(runs: list[Run], columns, table: str, path: Path) -> None:
             ((train_size(r), r) for r in runs if r.metrics is not None and train_size(r)), key=lambda t: t[0]
         )
         for label, key in columns:
-            pts = [(n, r.metrics.get(key)) for n, r in sized if r.metrics.get(key) is not None]
+            pts = [(n, r.metrics.get(key), r.std.get(key, 0.0)) for n, r in sized if r.metrics.get(key) is not None]
             if pts:
-                ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", label=label)
+                ax.errorbar(
+                    [p[0] for p in pts],
+                    [p[1] for p in pts],
+                    yerr=[p[2] for p in pts],
+                    marker="o",
+                    capsize=3,
+                    label=label,
+                )
         ax.set_xlabel("training images")
     else:
         width = 0.8 / max(1, len(columns))
         for j, (label, key) in enumerate(columns):
-            xs, ys = [], []
+            xs, ys, errs = [], [], []
             for i, r in enumerate(runs):
                 v = None if r.metrics is None else r.metrics.get(key)
                 if v is not None:  # missing metrics are not drawn as zero-height bars: they are written
                     xs.append(i + j * width)
                     ys.append(v)
+                    errs.append(r.std.get(key, 0.0))  # +- one standard deviation over seeds
                 elif r.metrics is not None:
                     ax.text(
                         i + j * width, 0, "missing", rotation=90, ha="center", va="bottom", fontsize=7, color="gray"
                     )
-            bars = ax.bar(xs, ys, width=width, label=label)
+            bars = ax.bar(xs, ys, width=width, label=label, yerr=errs, capsize=3)
             ax.bar_label(bars, fmt="%.3f", fontsize=7, padding=1)  # a true 0 reads as 0.000, not as no bar
         for i, r in enumerate(runs):
             if r.metrics is None:
@@ -349,8 +425,13 @@ def compare(argv: list[str] | None = None) -> str:
     ap.add_argument("--table", default="auto", choices=["auto", *sorted(TABLES)])
     ap.add_argument("--metrics", default="", help="comma-separated metric keys (overrides --table columns)")
     ap.add_argument("--out", default="", help="folder for compare.csv / compare.png (default: the first argument)")
+    ap.add_argument(
+        "--per-seed", action="store_true", help="one row per run (default: runs differing only by seed share a row)"
+    )
     args = ap.parse_args(argv)
     runs = find_runs(args.runs)
+    if not args.per_seed:
+        runs = group_seeds(runs)
     table = pick_table(runs) if args.table == "auto" else args.table
     runs = order_runs(runs, table)
     columns = [(k, k) for k in args.metrics.split(",") if k] if args.metrics else TABLES[table]
@@ -373,6 +454,12 @@ def compare(argv: list[str] | None = None) -> str:
             why = r.unreadable or r.status.get("error")
             why = why or ("no status.json" if not r.status else f"status {r.status.get('status')}")
             print(f"  {r.name}: {r.state} ({why}) {r.path}")
+    grouped = [r for r in runs if r.members]
+    if grouped:
+        print("\nrows over seeds (mean ± sample std over the completed runs, n of them):")
+        for r in grouped:
+            done = sum(m.metrics is not None for m in r.members)
+            print(f"  {r.name}: seeds {', '.join(_seeds(r))}; {done} of {len(r.members)} completed")
     over = [(r, o) for r, o in differing_overrides(runs) if o]
     if over:
         print("\noverrides that differ between these runs:")
