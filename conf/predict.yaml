@@ -12,6 +12,10 @@ score_thresh: 0.5
 device: cpu
 # Resize inputs to this (width, height) before inference; null keeps them (the model resizes again).
 image_size: null
+# input=VIDEO.mp4 writes <output>/<name>.mp4 (annotated) and <output>/<name>/frame_NNNNNN.json; a folder of
+# frames does the same with video=true, at fps frames per second (a video file keeps its own rate).
+video: false
+fps: 10
 hydra:
   run:
     dir: ${paths.output_root}/predict/${now:%Y-%m-%d}/${now:%H-%M-%S}

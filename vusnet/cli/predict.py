@@ -1,4 +1,4 @@
-"""``vusnet-predict ckpt_path=... input=FILE|DIR output=DIR``: run a checkpoint on images.
+"""``vusnet-predict ckpt_path=... input=FILE|DIR|VIDEO output=DIR``: run a checkpoint on images or a video.
 
 Writes ``<name>.<ext>.png`` overlays (common cars green, uncommon red with the dynamic-part mask in blue
 and the state text, as in the paper's Fig. 1) and ``<name>.<ext>.json`` with boxes, labels, scores, states
@@ -10,10 +10,16 @@ The input is never written to: an ``output`` equal to the input folder or inside
 are written atomically (:mod:`augment.io`); only files actually written are counted. An image that cannot
 be read (missing, truncated, corrupt) is listed and the rest are processed; the exit status is then 1.
 A full disk stops the run with a message naming the file, the bytes needed and free.
+
+``input=VIDEO.mp4`` (or a folder of frames with ``video=true``) writes ``<output>/<name>.mp4``, the
+overlays as a video (the input's frame rate; ``fps`` for a folder), and ``<output>/<name>/frame_NNNNNN.json``
+per frame (the same fields, with the frame index and time).
 """
 
 from __future__ import annotations
 
+import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
@@ -85,6 +91,151 @@ def prediction_json(pred: dict, score_thresh: float) -> list[dict]:
     return out
 
 
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm")
+
+
+def is_video(path: Path) -> bool:
+    return path.is_file() and path.suffix.lower() in VIDEO_SUFFIXES
+
+
+def video_frames(path: Path) -> tuple[Iterator[np.ndarray], float]:
+    """The frames of a video file as (H, W, 3) uint8 RGB, and its frame rate (0 when the file has none)."""
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise SystemExit(f"input={path}: not a readable video (OpenCV cannot open it)")
+    fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+
+    def frames():
+        try:
+            while True:
+                ok, bgr = cap.read()
+                if not ok:
+                    return
+                yield cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        finally:
+            cap.release()
+
+    return frames(), fps
+
+
+class VideoSink:
+    """Annotated frames into ``path`` (mp4v), written under a temporary name in the same folder and renamed
+    into place by :meth:`close`, so a stopped run never leaves a half video under the real name."""
+
+    def __init__(self, path: Path, fps: float):
+        self.path, self.fps = Path(path), float(fps)
+        self.tmp = self.path.with_name(f".{self.path.stem}.tmp-{os.getpid()}{self.path.suffix}")
+        self.writer = None
+        self.frames = 0
+
+    def write(self, rgb: np.ndarray) -> None:
+        if self.writer is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            h, w = rgb.shape[:2]
+            self.writer = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (w, h))
+            if not self.writer.isOpened():
+                raise SystemExit(f"output={self.path}: OpenCV cannot write an mp4v video here")
+        self.writer.write(cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR))
+        self.frames += 1
+
+    def close(self) -> Path | None:
+        if self.writer is None:
+            return None
+        self.writer.release()
+        os.replace(self.tmp, self.path)
+        return self.path
+
+    def abort(self) -> None:
+        if self.writer is not None:
+            self.writer.release()
+            self.tmp.unlink(missing_ok=True)
+
+
+def annotate_video(frames, infer, video_path: Path, json_dir: Path, fps: float, score_thresh: float, image_size=None):
+    """Run ``infer`` (a (3, H, W) float tensor in [0, 1] -> the network's prediction dict) on every frame;
+    write the overlays as one video at ``fps`` and ``json_dir/frame_NNNNNN.json`` per frame. Returns
+    ``(video path, number of frames)``."""
+    import torch
+
+    from augment.io import write_json
+    from vusnet.visualize import draw_prediction
+
+    sink = VideoSink(video_path, fps)
+    try:
+        for index, image in enumerate(frames):
+            if image_size:
+                image = cv2.resize(image, tuple(int(v) for v in image_size), interpolation=cv2.INTER_AREA)
+            tensor = torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1))).float().div_(255.0)
+            with torch.no_grad():
+                pred = {k: v.cpu() for k, v in infer(tensor).items()}
+            sink.write(draw_prediction(tensor, pred, score_thresh))
+            doc = {
+                "frame": index,
+                "time_s": index / fps if fps > 0 else None,
+                "width": image.shape[1],
+                "height": image.shape[0],
+                "instances": prediction_json(pred, score_thresh),
+            }
+            write_json(json_dir / f"frame_{index:06d}.json", doc)
+    except BaseException:
+        sink.abort()
+        raise
+    return sink.close(), sink.frames
+
+
+def predict_video(cfg: DictConfig, input_path: Path, out_dir: Path) -> Path:
+    """``input`` = a video file, or a folder of frames with ``video=true`` (frames in name order, unreadable
+    ones skipped and listed): ``<output>/<name>.mp4`` with the overlays and ``<output>/<name>/
+    frame_NNNNNN.json`` per frame. ``fps`` sets the frame rate of a folder's video (and of a file that
+    has none)."""
+    from datamodules.apollocar3d import ApolloDataError, read_image
+    from vusnet.checkpoints import load_module
+    from vusnet.lit import VUSLitModule
+
+    fps = float(cfg.get("fps", 10.0))
+    if not fps > 0:
+        raise SystemExit(f"fps={cfg.get('fps')}: expected frames per second > 0")
+    bad: list[str] = []
+    if input_path.is_dir():
+        files = list_images(input_path)
+        output_paths(files, input_path, out_dir)  # refuses an output inside the input folder
+
+        def frames():
+            for f in files:
+                try:
+                    yield read_image(f)
+                except ApolloDataError as e:
+                    bad.append(str(e))
+                    print(f"skipping {e}")
+
+        frame_iter = frames()
+    else:
+        frame_iter, own_fps = video_frames(input_path)
+        fps = own_fps if own_fps > 0 else fps
+    video_path = out_dir / f"{input_path.stem}.mp4"
+    if video_path.resolve() == input_path.resolve():
+        raise SystemExit(f"output={out_dir}: would overwrite the input video {input_path}; choose another folder")
+    model = load_module(VUSLitModule, Path(cfg.ckpt_path), map_location=cfg.device).eval().to(cfg.device)
+    written, n = annotate_video(
+        frame_iter,
+        lambda t: model([t.to(cfg.device)])[0],
+        video_path,
+        out_dir / input_path.stem,
+        fps,
+        cfg.score_thresh,
+        cfg.image_size,
+    )
+    print(f"wrote {written} ({n} frames at {fps:g} fps) and {n} JSON files to {out_dir / input_path.stem}")
+    if bad:
+        print(f"{len(bad)} unreadable frames (not in the video):")
+        for line in bad:
+            print(f"  {line}")
+        raise SystemExit(1)
+    if written is None:
+        raise SystemExit(f"input={input_path}: no frames")
+    return written
+
+
 def predict(cfg: DictConfig) -> list[Path]:
     """Run the checkpoint on every image of ``cfg.input``; returns the overlays written. Raises
     ``SystemExit(1)`` after processing the rest when some images could not be read."""
@@ -99,6 +250,8 @@ def predict(cfg: DictConfig) -> list[Path]:
 
     check_config(cfg, PREDICT_CHECKS)
     input_path, out_dir = Path(cfg.input), Path(cfg.output)
+    if is_video(input_path) or (input_path.is_dir() and cfg.get("video", False)):
+        return [predict_video(cfg, input_path, out_dir)]
     images = list_images(input_path)
     targets = output_paths(images, input_path, out_dir)
     model = load_module(VUSLitModule, Path(cfg.ckpt_path), map_location=cfg.device).eval().to(cfg.device)
