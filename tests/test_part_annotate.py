@@ -53,10 +53,10 @@ def test_frame_is_not_assumed(real_models):
         assert np.allclose(P @ getattr(fr0, k), getattr(fr1, k)), k
 
 
-#: Fraction of the shared models that pass every check (26 of 42 when this was written): a regression
-#: floor, not the target (which is 95%).
-PASS_FLOOR = 0.6
-#: Checks that hold on every model; ``mirror`` and ``symmetric`` still fail on coarsely triangulated ones.
+#: Fraction of the shared models that pass every check (40 of 42 when this was written): a regression
+#: floor with room for a borderline model, below the 95% target.
+PASS_FLOOR = 0.9
+#: Checks that hold on every model; ``symmetric`` (and ``mirror``) fail on the few coarsest ones.
 ALWAYS = ("present", "disjoint", "hinge_on_boundary", "opens_outward", "lights", "confined")
 
 
@@ -92,6 +92,23 @@ def test_symmetric_and_confined_checks_catch_bad_parts(annotated):
     del bad.parts["door_bl"], bad.parts["door_br"]  # a bonnet running along the side to the rear
     r = check_annotation(bad, m.vertices, m.faces)
     assert not r.passed["confined"] and r.figures["confined"]["bonnet"]["own_half"] < 0.95
+
+
+def test_reconciling_a_pair_restores_its_symmetry(real_models):
+    from augment.annotate.segment import pair_asymmetry, part_regions, prepare, reconcile_pair, symmetrize
+
+    m = next(mm for mm in real_models.values() if mm.name == "xiandai-suonata")
+    _, mv = prepare(m.vertices, m.faces)
+    regions = part_regions(mv, m.car_type)
+    symmetrize(regions, mv.partner)
+    left, right = regions.masks["door_fl"], regions.masks["door_fr"]
+    assert pair_asymmetry(mv, left, right)[0] < 1.0
+    damaged = left & (mv.centroid[:, 2] < np.median(mv.centroid[left, 2]))  # the door's upper half lost
+    score, offset, _ = pair_asymmetry(mv, damaged, right)
+    assert score > 1.0 and offset > 0.05
+    new_l, new_r = reconcile_pair(mv, damaged, right, (left, right))
+    assert pair_asymmetry(mv, new_l, new_r)[0] < 1.0
+    assert new_r.sum() >= 0.5 * right.sum() and not (new_l & ~left).any() and not (new_r & ~right).any()
 
 
 def test_frame_and_axles_when_the_rear_wheels_do_not_touch_the_ground(real_models):

@@ -298,7 +298,8 @@ def covered_surface(
     u /= np.linalg.norm(u)
     w = np.cross(n, u)
     keys = np.floor(np.stack([pts @ u, pts @ w], axis=1) / cell).astype(np.int64)
-    _, first = np.unique(keys, axis=0, return_index=True)
+    keys -= keys.min(0)
+    _, first = np.unique(keys[:, 0] * (int(keys[:, 1].max()) + 1) + keys[:, 1], return_index=True)
     return float(len(first) * cell**2), pts[first].mean(0)
 
 

@@ -83,6 +83,7 @@ class MeshView:
     landmarks: Landmarks | None = None
     partner: np.ndarray | None = None  # (F,) mirror face index or -1
     hull: SilhouetteHull | None = None  # of the samples and their mirror images
+    mirror: np.ndarray | None = None  # (N,) sample nearest to each sample's mirror image, -1: none near
 
 
 def core_point(points: np.ndarray, lm: Landmarks) -> np.ndarray:
@@ -169,18 +170,20 @@ MIN_FACE_SAMPLES = 3
 LEFT_RIGHT_PAIRS = tuple((a, b) for a, b in MIRROR_NAME.items() if a.endswith(("_fl", "_bl", "_left")))
 
 
-def mirror_agree(regions: Regions, mv: MeshView) -> None:
+def mirror_agree(regions: Regions, mv: MeshView, mode: str = "intersection") -> None:
     """Make each left/right part pair agree across the symmetry plane at the surface (in place).
 
     :func:`symmetrize` pairs faces whose centroids mirror each other, which holds only where the two
-    sides are triangulated alike. Here a surface sample stays in a side part only where the sample
-    nearest to its mirror image lies in the twin part (or no sample lies within
-    :data:`MIRROR_SAMPLE_TOL`: the mesh itself is not symmetric there), and a face keeps its part when
-    most of its samples do. Faces too small to be sampled keep their own decision.
+    sides are triangulated alike. Here each surface sample is compared with the sample nearest to its
+    mirror image: with ``mode="intersection"`` a sample stays in a side part only where that mirror
+    sample lies in the twin part; with ``"union"`` it also joins the part where the mirror sample does.
+    Where no sample lies within :data:`MIRROR_SAMPLE_TOL` of the mirror image (the mesh itself is not
+    symmetric there) the sample keeps its own decision. A face keeps or joins the part when most of its
+    samples do; faces too small to be sampled keep their own decision.
     """
-    flip = np.array([1.0, -1.0, 1.0])
-    d, j = cKDTree(mv.samples).query(mv.samples * flip)
-    found = d <= MIRROR_SAMPLE_TOL
+    j = mirror_samples(mv)
+    found = j >= 0
+    own_side = {+1: mv.samples[:, 1] > 0, -1: mv.samples[:, 1] < 0}
     nf = len(mv.faces)
     count = np.bincount(mv.sample_face, minlength=nf)
     sampled = count >= MIN_FACE_SAMPLES
@@ -188,11 +191,186 @@ def mirror_agree(regions: Regions, mv: MeshView) -> None:
         if left not in regions.masks or right not in regions.masks:
             continue
         in_left, in_right = regions.masks[left][mv.sample_face], regions.masks[right][mv.sample_face]
-        keep_left = in_left & (~found | in_right[j])
-        keep_right = in_right & (~found | in_left[j])
+        if mode == "intersection":
+            keep_left = in_left & (~found | in_right[j])
+            keep_right = in_right & (~found | in_left[j])
+        elif mode == "union":
+            keep_left = in_left | (found & in_right[j] & own_side[+1])
+            keep_right = in_right | (found & in_left[j] & own_side[-1])
+        else:
+            raise ValueError(f"mirror_agree: mode must be 'intersection' or 'union', got {mode!r}")
         for name, keep in ((left, keep_left), (right, keep_right)):
             kept = np.bincount(mv.sample_face, weights=keep.astype(np.float64), minlength=nf)
             regions.masks[name] = np.where(sampled, kept >= 0.5 * count, regions.masks[name])
+
+
+def pair_asymmetry(mv: MeshView, left: np.ndarray, right: np.ndarray) -> tuple[float, float, float]:
+    """How far two (F,) bool face masks are from mirror images: ``(score, centroid offset m, area
+    ratio)`` of their covered surfaces (``augment.annotate.checks.covered_surface``); ``score`` is the
+    offset over :data:`~augment.annotate.checks.SYMMETRIC_CENTROID_M` plus the area ratio's distance
+    from 1 over :data:`~augment.annotate.checks.SYMMETRIC_AREA_TOL` (below 1 passes both limits)."""
+    from augment.annotate.checks import SYMMETRIC_AREA_TOL, SYMMETRIC_CENTROID_M, covered_surface
+
+    if not left.any() or not right.any():
+        return float("inf"), float("inf"), float("nan")
+    a_l, c_l = covered_surface(mv.vertices, mv.faces, np.nonzero(left)[0], mv.normal, mv.area)
+    a_r, c_r = covered_surface(mv.vertices, mv.faces, np.nonzero(right)[0], mv.normal, mv.area)
+    offset = float(np.linalg.norm(c_l * np.array([1.0, -1.0, 1.0]) - c_r))
+    ratio = a_l / max(a_r, 1e-12)
+    score = max(offset / SYMMETRIC_CENTROID_M, abs(ratio - 1.0) / SYMMETRIC_AREA_TOL)
+    return score, offset, ratio
+
+
+#: Grid cell (metres) on which :func:`reconcile_pair` compares the two sides of a pair.
+RECONCILE_CELL = 0.02
+#: Pairs whose best segmentation scores this or more (:func:`pair_asymmetry`) are reconciled.
+RECONCILE_ABOVE = 0.8
+#: A reconciled side keeps at least this fraction of the surface cells it started with.
+RECONCILE_KEEP = 0.5
+
+
+def reconcile_pair(mv: MeshView, left: np.ndarray, right: np.ndarray, candidates: tuple[np.ndarray, np.ndarray]):
+    """Toggle faces of a left/right pair until their covered surfaces coincide after reflection.
+
+    Both sides are sampled densely and projected, the left one reflected, on the plane across the
+    pair's mean normal; on a :data:`RECONCILE_CELL` grid the cells covered by one side only are counted,
+    and faces of ``candidates`` ((F,) bool per side: the faces any segmentation gave that side) are added
+    or removed greedily while that count falls. A side keeps at least :data:`RECONCILE_KEEP` of its
+    cells. Returns the new (F,) bool masks.
+    """
+    flip = np.array([1.0, -1.0, 1.0])
+    faces_l = np.nonzero(candidates[0] | left)[0]
+    faces_r = np.nonzero(candidates[1] | right)[0]
+    both = np.concatenate([faces_l, faces_r])
+    reflect = np.where((np.arange(len(both)) < len(faces_l))[:, None], flip, 1.0)  # left side onto the right
+    n = (mv.normal[both] * reflect * mv.area[both, None]).sum(0)
+    n /= max(np.linalg.norm(n), 1e-12)
+    u = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    w = np.cross(n, u)
+
+    def face_cells(face_ids: np.ndarray, reflect: bool) -> list[np.ndarray]:
+        cells = []
+        for f in face_ids:
+            tri = mv.vertices[mv.faces[f]] * (flip if reflect else 1.0)
+            k = int(np.clip(mv.area[f] * 4.0 / RECONCILE_CELL**2, 3, 4000))
+            r = np.random.default_rng(int(f)).random((k, 2))
+            r = np.where(r.sum(1, keepdims=True) > 1, 1 - r, r)
+            p = tri[0] + r[:, :1] * (tri[1] - tri[0]) + r[:, 1:] * (tri[2] - tri[0])
+            cells.append(np.floor(np.stack([p @ u, p @ w], 1) / RECONCILE_CELL).astype(np.int64))
+        return cells
+
+    raw = face_cells(faces_l, True) + face_cells(faces_r, False)
+    flat = np.concatenate(raw)
+    flat -= flat.min(0)
+    keys, inverse = np.unique(flat[:, 0] * (int(flat[:, 1].max()) + 1) + flat[:, 1], return_inverse=True)
+    bounds = np.cumsum([0] + [len(c) for c in raw])
+    cells = [np.unique(inverse[bounds[i] : bounds[i + 1]]) for i in range(len(raw))]
+    side = np.r_[np.zeros(len(faces_l), int), np.ones(len(faces_r), int)]
+    selected = np.r_[left[faces_l], right[faces_r]]
+    count = np.zeros((2, len(keys)), np.int64)
+    for i in np.nonzero(selected)[0]:
+        count[side[i], cells[i]] += 1
+    start = [(count[k] > 0).sum() for k in (0, 1)]
+    for _ in range(4 * len(selected)):
+        best, best_gain = -1, 0
+        for i in range(len(selected)):
+            c, own, other = cells[i], count[side[i]], count[1 - side[i]]
+            if selected[i]:
+                lost = c[own[c] == 1]
+                if (own > 0).sum() - len(lost) < RECONCILE_KEEP * start[side[i]]:
+                    continue
+                gain = int((other[lost] > 0).sum()) - int((other[lost] == 0).sum())
+            else:
+                new = c[own[c] == 0]
+                gain = int((other[new] == 0).sum()) - int((other[new] > 0).sum())
+            if gain < best_gain:
+                best, best_gain = i, gain
+        if best < 0:
+            break
+        selected[best] = not selected[best]
+        count[side[best], cells[best]] += 1 if selected[best] else -1
+    new_l, new_r = np.zeros_like(left), np.zeros_like(right)
+    new_l[faces_l[selected[: len(faces_l)]]] = True
+    new_r[faces_r[selected[len(faces_l) :]]] = True
+    return new_l, new_r
+
+
+def mirror_samples(mv: MeshView) -> np.ndarray:
+    """(N,) index of the sample nearest to each sample's mirror image, -1 where none is within
+    :data:`MIRROR_SAMPLE_TOL` (computed once per mesh view)."""
+    if mv.mirror is None:
+        d, j = cKDTree(mv.samples).query(mv.samples * np.array([1.0, -1.0, 1.0]))
+        mv.mirror = np.where(d <= MIRROR_SAMPLE_TOL, j, -1)
+    return mv.mirror
+
+
+def _faces_mirroring(mv: MeshView, mirror: np.ndarray, twin: np.ndarray, sign: int) -> np.ndarray:
+    """(F,) bool: exterior faces on the ``sign`` side of L = 0 with a sample whose mirror sample lies in a
+    face of ``twin`` ((F,) bool): the faces a part may take over by reflection of its twin."""
+    hit = (mirror >= 0) & (sign * mv.samples[:, 1] > 0)
+    hit[hit] = twin[mv.sample_face[mirror[hit]]]
+    out = np.zeros(len(mv.faces), dtype=bool)
+    out[mv.sample_face[hit]] = True
+    return out & mv.exterior
+
+
+def choose_symmetric(regions: Regions, variants: dict[str, dict[str, np.ndarray]], mv: MeshView) -> dict:
+    """For each left/right pair, take the candidate segmentation (``variants``: name -> masks, in order
+    of preference) whose two sides are most nearly mirror images (:func:`pair_asymmetry`); a later
+    variant must be clearly better (by 0.1) to replace an earlier one. Sets ``regions.masks`` in place and
+    returns the choice per pair with its figures.
+
+    Pairs are taken in :data:`PRIORITY` order and judged on the faces :func:`assign` will leave them
+    (without those of the parts before them), so the figures are those of the final annotation.
+    """
+    chosen = {}
+    taken = np.zeros(len(mv.faces), dtype=bool)
+    pairs = sorted(LEFT_RIGHT_PAIRS, key=lambda pair: PRIORITY.index(pair[0]))
+    for left, right in pairs:
+        for k in PRIORITY[: PRIORITY.index(left)]:
+            if k not in (left, right) and k in regions.masks:
+                taken |= regions.masks[k]
+        best = None
+        for name, masks in variants.items():
+            if left not in masks or right not in masks:
+                continue
+            score, offset, ratio = pair_asymmetry(mv, masks[left] & ~taken, masks[right] & ~taken)
+            if best is None or score < best[1] - 0.1:
+                best = (name, score, offset, ratio)
+        if best is None:
+            continue
+        name, score, offset, ratio = best
+        mask_l, mask_r = variants[name][left] & ~taken, variants[name][right] & ~taken
+        if score >= RECONCILE_ABOVE:
+            # Reconciling never moves a door's border into its neighbour or a lamp into another lamp;
+            # lamps may take faces of the bonnet and trunk regions, which they precede in PRIORITY.
+            lamp = left.startswith(("head", "tail"))
+            others = np.any(
+                [
+                    m
+                    for k, m in regions.masks.items()
+                    if k not in (left, right) and not (lamp and k in ("bonnet", "trunk"))
+                ],
+                axis=0,
+            )
+            cand = tuple(
+                (
+                    np.any([v[k] for v in variants.values() if k in v], axis=0)
+                    | _faces_mirroring(mv, mirror_samples(mv), twin_mask, sign)
+                )
+                & ~others
+                & ~taken
+                for k, twin_mask, sign in ((left, mask_r, +1), (right, mask_l, -1))
+            )
+            new_l, new_r = reconcile_pair(mv, mask_l, mask_r, cand)
+            new = pair_asymmetry(mv, new_l, new_r)
+            if new[0] < score:
+                mask_l, mask_r, name = new_l, new_r, f"{name}+reconciled"
+                score, offset, ratio = new
+        regions.masks[left], regions.masks[right] = mask_l, mask_r
+        chosen[f"{left}/{right}"] = {"variant": name, "offset_m": round(offset, 4), "area_ratio": round(ratio, 3)}
+    return chosen
 
 
 @dataclass
@@ -409,8 +587,14 @@ def annotate_mesh(
 
     frame, mv = prepare(vertices, faces, seed=seed)
     regions = part_regions(mv, car_type)
+    raw = dict(regions.masks)
     symmetrize(regions, mv.partner)
-    mirror_agree(regions, mv)
+    symmetrized = dict(regions.masks)
+    united = Regions(masks=dict(symmetrized))
+    mirror_agree(united, mv, mode="union")
+    mirror_agree(regions, mv, mode="intersection")
+    variants = {"intersection": dict(regions.masks), "symmetrized": symmetrized, "raw": raw, "union": united.masks}
+    symmetry = choose_symmetric(regions, variants, mv)
     face_sets = assign(regions, len(faces))
     parts: dict[str, Part] = {}
     for name, fs in face_sets.items():
@@ -421,6 +605,7 @@ def annotate_mesh(
         "landmarks": mv.landmarks.as_dict(),
         "tailgate": regions.tailgate,
         "four_doors": regions.four_doors,
+        "symmetry": symmetry,
     }
     info["hinges"] = fit_hinges(parts, mv, frame)
     ann = PartAnnotation(model=model, frame=frame.as_dict(), parts=parts)
