@@ -12,7 +12,7 @@ $(BIN)/python:
 
 $(STAMP): pyproject.toml | $(BIN)/python
 	$(BIN)/pip install torch==2.14.1 torchvision==0.29.1
-	$(BIN)/pip install -e '.[test,human,dev]'
+	$(BIN)/pip install -e '.[test,human,dev,export]'
 	$(BIN)/python -m augment.human.asset build
 	touch $(STAMP)
 
