@@ -1,0 +1,21 @@
+# @package _global_
+# The VHI network trained end to end on the CPU: VUS + VHI edits of the built-in world (augment=vus_vhi,
+# a person at most edited cars with an opened door, trunk or bonnet), the detector (the CPU default's
+# ResNet18-FPN from scratch with its person head) and the multi-stream VHI head together; validation and
+# test on worlds with people (data=synthetic_vhi). Test metrics: vhi_* on pairs of detected boxes,
+# vhi_gt_* on pairs of the GT boxes (pairs_from=gt), person_bbox_map, kp_map and the VUS metrics.
+defaults:
+  - override /data: synthetic_vhi
+  - override /augment: vus_vhi
+  - override /model: vhi
+
+augment:
+  edit: {p_human: 0.9, max_humans: 2}
+data:
+  world: {num_images: 120, num_test_images: 30}
+  val_world: {num_test_images: 12}
+trainer:
+  max_epochs: 3
+optimized_metric: val/vhi_gt_det_map
+# Where this run sits in the paper's tables (vusnet-compare): the VHI comparison (tab. "VUSforVHI").
+paper: {table: vhi, row: "Ours"}

@@ -1,0 +1,14 @@
+# @package _global_
+# Stage 1 of experiment=vhi: the VUS network with its person head (people and COCO keypoints beside the
+# car classes) trained on VUS + VHI edits, validated and tested on worlds with people. Its checkpoint is
+# the frozen detector of experiment=vhi (model.model.weights=RUN/checkpoints/best.ckpt).
+defaults:
+  - vhi_cpu
+  - override /model: vus_cpu
+
+model:
+  model:
+    person_head: true
+    keypoint_layers: [256, 256, 256, 256]
+optimized_metric: val/segm_map
+paper: null
