@@ -225,18 +225,30 @@ def pair_asymmetry(mv: MeshView, left: np.ndarray, right: np.ndarray) -> tuple[f
 RECONCILE_CELL = 0.02
 #: Pairs whose best segmentation scores this or more (:func:`pair_asymmetry`) are reconciled.
 RECONCILE_ABOVE = 0.8
-#: A reconciled side keeps at least this fraction of the surface cells it started with.
-RECONCILE_KEEP = 0.5
+#: A part stays close to its geometric segmentation (the face-mirrored candidate masks): it keeps at
+#: least ``1 - FIDELITY`` of that area and adds at most ``FIDELITY`` of it, whichever variant or
+#: reconciliation makes the pair symmetric (a back door never takes over the front door's window).
+FIDELITY = 0.25
+#: Lamps are small and their region is a box around the corner: their segmentation is looser.
+LAMP_FIDELITY = 0.5
 
 
-def reconcile_pair(mv: MeshView, left: np.ndarray, right: np.ndarray, candidates: tuple[np.ndarray, np.ndarray]):
+def reconcile_pair(
+    mv: MeshView,
+    left: np.ndarray,
+    right: np.ndarray,
+    candidates: tuple[np.ndarray, np.ndarray],
+    reference: tuple[np.ndarray, np.ndarray] | None = None,
+    fidelity: float = FIDELITY,
+):
     """Toggle faces of a left/right pair until their covered surfaces coincide after reflection.
 
     Both sides are sampled densely and projected, the left one reflected, on the plane across the
     pair's mean normal; on a :data:`RECONCILE_CELL` grid the cells covered by one side only are counted,
     and faces of ``candidates`` ((F,) bool per side: the faces any segmentation gave that side) are added
-    or removed greedily while that count falls. A side keeps at least :data:`RECONCILE_KEEP` of its
-    cells. Returns the new (F,) bool masks.
+    or removed greedily while that count falls. Each side stays within ``fidelity`` of its
+    ``reference`` mask ((F,) bool per side; default: the masks given), by face area. Returns the new
+    (F,) bool masks.
     """
     flip = np.array([1.0, -1.0, 1.0])
     faces_l = np.nonzero(candidates[0] | left)[0]
@@ -271,15 +283,23 @@ def reconcile_pair(mv: MeshView, left: np.ndarray, right: np.ndarray, candidates
     count = np.zeros((2, len(keys)), np.int64)
     for i in np.nonzero(selected)[0]:
         count[side[i], cells[i]] += 1
-    start = [(count[k] > 0).sum() for k in (0, 1)]
+    ref = reference if reference is not None else (left, right)
+    in_ref = np.r_[ref[0][faces_l], ref[1][faces_r]]
+    area = mv.area[both]
+    ref_area = np.array([float(mv.area[ref[k]].sum()) for k in (0, 1)])
+    kept = np.array([area[(side == k) & selected & in_ref].sum() for k in (0, 1)])
+    added = np.array([area[(side == k) & selected & ~in_ref].sum() for k in (0, 1)])
     for _ in range(4 * len(selected)):
         best, best_gain = -1, 0
         for i in range(len(selected)):
-            c, own, other = cells[i], count[side[i]], count[1 - side[i]]
+            c, own, other, k = cells[i], count[side[i]], count[1 - side[i]], side[i]
+            sign = -1.0 if selected[i] else 1.0
+            if in_ref[i] and kept[k] + sign * area[i] < (1 - fidelity) * ref_area[k]:
+                continue
+            if not in_ref[i] and added[k] + sign * area[i] > fidelity * ref_area[k]:
+                continue
             if selected[i]:
                 lost = c[own[c] == 1]
-                if (own > 0).sum() - len(lost) < RECONCILE_KEEP * start[side[i]]:
-                    continue
                 gain = int((other[lost] > 0).sum()) - int((other[lost] == 0).sum())
             else:
                 new = c[own[c] == 0]
@@ -290,6 +310,7 @@ def reconcile_pair(mv: MeshView, left: np.ndarray, right: np.ndarray, candidates
             break
         selected[best] = not selected[best]
         count[side[best], cells[best]] += 1 if selected[best] else -1
+        (kept if in_ref[best] else added)[side[best]] += area[best] if selected[best] else -area[best]
     new_l, new_r = np.zeros_like(left), np.zeros_like(right)
     new_l[faces_l[selected[: len(faces_l)]]] = True
     new_r[faces_r[selected[len(faces_l) :]]] = True
@@ -315,15 +336,31 @@ def _faces_mirroring(mv: MeshView, mirror: np.ndarray, twin: np.ndarray, sign: i
     return out & mv.exterior
 
 
-def choose_symmetric(regions: Regions, variants: dict[str, dict[str, np.ndarray]], mv: MeshView) -> dict:
+def _faithful(mv: MeshView, mask: np.ndarray, reference: np.ndarray, fidelity: float) -> bool:
+    """Whether ``mask`` stays within ``fidelity`` of ``reference`` ((F,) bool), by face area."""
+    ref_area = float(mv.area[reference].sum())
+    kept = float(mv.area[mask & reference].sum())
+    added = float(mv.area[mask & ~reference].sum())
+    return kept >= (1 - fidelity) * ref_area and added <= fidelity * ref_area
+
+
+def choose_symmetric(
+    regions: Regions,
+    variants: dict[str, dict[str, np.ndarray]],
+    mv: MeshView,
+    reference: dict[str, np.ndarray] | None = None,
+) -> dict:
     """For each left/right pair, take the candidate segmentation (``variants``: name -> masks, in order
-    of preference) whose two sides are most nearly mirror images (:func:`pair_asymmetry`); a later
+    of preference) whose two sides are most nearly mirror images (:func:`pair_asymmetry`) among those
+    within :data:`FIDELITY` (lamps :data:`LAMP_FIDELITY`) of ``reference`` (default: the first
+    variant); a later
     variant must be clearly better (by 0.1) to replace an earlier one. Sets ``regions.masks`` in place and
     returns the choice per pair with its figures.
 
     Pairs are taken in :data:`PRIORITY` order and judged on the faces :func:`assign` will leave them
     (without those of the parts before them), so the figures are those of the final annotation.
     """
+    reference = reference if reference is not None else next(iter(variants.values()))
     chosen = {}
     taken = np.zeros(len(mv.faces), dtype=bool)
     pairs = sorted(LEFT_RIGHT_PAIRS, key=lambda pair: PRIORITY.index(pair[0]))
@@ -331,11 +368,16 @@ def choose_symmetric(regions: Regions, variants: dict[str, dict[str, np.ndarray]
         for k in PRIORITY[: PRIORITY.index(left)]:
             if k not in (left, right) and k in regions.masks:
                 taken |= regions.masks[k]
+        ref = (reference[left] & ~taken, reference[right] & ~taken)
+        fidelity = LAMP_FIDELITY if left.startswith(("head", "tail")) else FIDELITY
         best = None
         for name, masks in variants.items():
             if left not in masks or right not in masks:
                 continue
-            score, offset, ratio = pair_asymmetry(mv, masks[left] & ~taken, masks[right] & ~taken)
+            pair = (masks[left] & ~taken, masks[right] & ~taken)
+            if not all(_faithful(mv, m, r, fidelity) for m, r in zip(pair, ref, strict=True)):
+                continue
+            score, offset, ratio = pair_asymmetry(mv, *pair)
             if best is None or score < best[1] - 0.1:
                 best = (name, score, offset, ratio)
         if best is None:
@@ -363,7 +405,7 @@ def choose_symmetric(regions: Regions, variants: dict[str, dict[str, np.ndarray]
                 & ~taken
                 for k, twin_mask, sign in ((left, mask_r, +1), (right, mask_l, -1))
             )
-            new_l, new_r = reconcile_pair(mv, mask_l, mask_r, cand)
+            new_l, new_r = reconcile_pair(mv, mask_l, mask_r, cand, ref, fidelity)
             new = pair_asymmetry(mv, new_l, new_r)
             if new[0] < score:
                 mask_l, mask_r, name = new_l, new_r, f"{name}+reconciled"
@@ -594,7 +636,7 @@ def annotate_mesh(
     mirror_agree(united, mv, mode="union")
     mirror_agree(regions, mv, mode="intersection")
     variants = {"intersection": dict(regions.masks), "symmetrized": symmetrized, "raw": raw, "union": united.masks}
-    symmetry = choose_symmetric(regions, variants, mv)
+    symmetry = choose_symmetric(regions, variants, mv, reference=symmetrized)
     face_sets = assign(regions, len(faces))
     parts: dict[str, Part] = {}
     for name, fs in face_sets.items():
