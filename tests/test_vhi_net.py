@@ -170,3 +170,14 @@ def test_lit_module_fits_logs_vhi_metrics_and_reloads(tmp_path):
     plain = tmp_path / "plain.ckpt"
     torch.save({"state_dict": {}}, plain)
     assert lit_class_of(plain) is VUSLitModule and lit_class_of(tmp_path / "missing.ckpt") is VUSLitModule
+
+
+@pytest.mark.slow
+def test_bench_vhi_net_times_the_head_at_15x15_pairs(tmp_path):
+    from vusnet.bench.vhi_net import main
+
+    out = tmp_path / "vhi_net.json"
+    args = ["backbone=mobilenet_v3", "backbones=single_trainable", "width=128", "keypoint_layers=2x16"]
+    result = main([*args, "hidden=16", "repeat=1", "warmup=0", f"out={out}"])
+    assert result["pairs"] == 225 and result["detector_ms"] > 0 and result["vhi_head_ms"] > 0
+    assert out.is_file()
