@@ -77,6 +77,64 @@ class ResumableLoader(WorkerLoader):
         log.info("train loader resumed at epoch %d, batch %d", self.sampler.epoch, 0 if state.get("complete") else done)
 
 
+#: Target key of a padding sample (``True``): see :class:`ShardSampler`; evaluation does not count it.
+EVAL_PADDING = "eval_padding"
+
+
+class ShardSampler(torch.utils.data.Sampler):
+    """Evaluation indices of one rank: ``rank, rank + W, rank + 2W, ...`` of ``range(length)``.
+
+    Over the ``W`` ranks every image comes exactly once, so the metrics merged across ranks
+    (``VUSLitModule._gather``) are those of one process evaluating the whole split. A rank with fewer
+    images is padded to ``ceil(length / W)`` with indices ``length + j`` (image ``j`` again, marked
+    :data:`EVAL_PADDING` by :class:`EvalDataset`): every rank then runs the evaluation loop and its epoch-end
+    merge (a rank without batches would skip it and leave the others waiting), and the padding is not
+    counted. Without a process group it is the identity order.
+    """
+
+    def __init__(self, length: int, num_replicas: int | None = None, rank: int | None = None):
+        if num_replicas is None:
+            dist = torch.distributed
+            initialized = dist.is_available() and dist.is_initialized()
+            num_replicas = dist.get_world_size() if initialized else 1
+            rank = dist.get_rank() if initialized else 0
+        self.length, self.num_replicas, self.rank = int(length), int(num_replicas), int(rank or 0)
+        if not 0 <= self.rank < self.num_replicas:
+            raise ValueError(f"rank {self.rank} is not in [0, {self.num_replicas})")
+
+    def own(self) -> range:
+        """This rank's share of the split."""
+        return range(self.rank, self.length, self.num_replicas)
+
+    def __iter__(self):
+        own = self.own()
+        pad = len(self) - len(own)
+        return iter([*own, *(self.length + j % self.length for j in range(pad))])
+
+    def __len__(self) -> int:
+        return -(-self.length // self.num_replicas)
+
+
+class EvalDataset(torch.utils.data.Dataset):
+    """An evaluation split read through :class:`ShardSampler`: index ``len + j`` is sample ``j`` with
+    ``target[EVAL_PADDING] = True``."""
+
+    def __init__(self, dataset):
+        self.dataset = dataset
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, index: int):
+        n = len(self.dataset)
+        if index < n:
+            return self.dataset[index]
+        item = self.dataset[index - n]
+        if not (isinstance(item, tuple | list) and len(item) == 2 and isinstance(item[1], dict)):
+            raise TypeError(f"{type(self.dataset).__name__}: expected (image, target dict) samples, got {type(item)}")
+        return item[0], {**item[1], EVAL_PADDING: True}
+
+
 class VUSDataModule(L.LightningDataModule):
     """Train / val / test dataloaders over plug-in datasets.
 
@@ -168,10 +226,11 @@ class VUSDataModule(L.LightningDataModule):
 
     def val_dataloader(self):
         ds = self.dataset("val")
-        return [] if ds is None else self._loader(ds, self.eval_batch_size)
+        return [] if ds is None else self._loader(EvalDataset(ds), self.eval_batch_size, ShardSampler(len(ds)))
 
     def test_dataloader(self):
         ds = self.dataset("test")
         if ds is None:
             raise RuntimeError("data: no test dataset configured")
-        return self._loader(ds, self.eval_batch_size)
+        # Under DDP each rank evaluates its own share once (ShardSampler); the evaluators are merged.
+        return self._loader(EvalDataset(ds), self.eval_batch_size, ShardSampler(len(ds)))

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from datamodules.datamodule import EVAL_PADDING
 from vusnet.metrics import VUSEvaluator
 from vusnet.models import VUSMaskRCNN
 from vusnet.visualize import draw_prediction, draw_target
@@ -216,7 +217,9 @@ class VUSLitModule(L.LightningModule):
         targets_cpu = [
             {k: (v.detach().cpu() if isinstance(v, torch.Tensor) else v) for k, v in t.items()} for t in targets
         ]
-        evaluator.update(preds_cpu, targets_cpu)
+        # Padding that keeps DDP ranks in step (datamodules.datamodule.ShardSampler) is not evaluated.
+        real = [i for i, t in enumerate(targets_cpu) if not t.get(EVAL_PADDING, False)]
+        evaluator.update([preds_cpu[i] for i in real], [targets_cpu[i] for i in real])
         if stage == "val" and batch_idx == 0 and self.hparams.val_images and not self.trainer.sanity_checking:
             n = self.hparams.val_images
             thr = self.hparams.vis_score_thresh
