@@ -152,3 +152,26 @@ def draw_instances(
         if text:
             _text(img, text, x0 + 2, y0 - 4, font_scale, colour)
     return img
+
+
+#: The VHI link between a person and the vehicle it interacts with (the paper's Fig. 1: a yellow line).
+LINK_COLOUR = (255, 220, 0)
+
+
+def draw_links(image: np.ndarray, person_boxes, vehicle_boxes, captions: Sequence[str] | None = None) -> np.ndarray:
+    """Lines between the box centres of interacting (person, vehicle) pairs on a copy of ``image``
+    ((H, W, 3) uint8 RGB); ``captions`` (P,) (e.g. "get_out door_fl 0.62") written at the line's middle."""
+    img = np.ascontiguousarray(image.copy())
+    person_boxes = np.asarray(person_boxes, np.float64).reshape(-1, 4)
+    vehicle_boxes = np.asarray(vehicle_boxes, np.float64).reshape(-1, 4)
+    thickness = max(1, img.shape[0] // 300)
+    font_scale = max(0.35, img.shape[0] / 900)
+    for k, (p, v) in enumerate(zip(person_boxes, vehicle_boxes, strict=True)):
+        a = (int(round((p[0] + p[2]) / 2)), int(round((p[1] + p[3]) / 2)))
+        b = (int(round((v[0] + v[2]) / 2)), int(round((v[1] + v[3]) / 2)))
+        cv2.line(img, a, b, LINK_COLOUR, thickness + 1, cv2.LINE_AA)
+        for c in (a, b):
+            cv2.circle(img, c, thickness + 2, LINK_COLOUR, -1)
+        if captions is not None and captions[k]:
+            _text(img, captions[k], (a[0] + b[0]) // 2, (a[1] + b[1]) // 2, font_scale, LINK_COLOUR)
+    return img

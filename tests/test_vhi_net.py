@@ -181,3 +181,33 @@ def test_bench_vhi_net_times_the_head_at_15x15_pairs(tmp_path):
     result = main([*args, "hidden=16", "repeat=1", "warmup=0", f"out={out}"])
     assert result["pairs"] == 225 and result["detector_ms"] > 0 and result["vhi_head_ms"] > 0
     assert out.is_file()
+
+
+def test_vhi_overlay_draws_skeletons_and_links():
+    import numpy as np
+
+    from augment.overlay import LINK_COLOUR
+    from vusnet.visualize import draw_vhi_prediction
+
+    image = torch.zeros(3, H, W)
+    kp = torch.zeros(2, 17, 3)
+    kp[0, :, 0], kp[0, :, 1], kp[0, :, 2] = torch.linspace(5, 25, 17), torch.linspace(5, 60, 17), 2
+    pred = {
+        "boxes": torch.tensor([[2.0, 2.0, 30.0, 70.0], [60.0, 20.0, 120.0, 80.0]]),
+        "labels": torch.tensor([3, 2]),
+        "scores": torch.tensor([0.9, 0.8]),
+        "keypoints": kp,
+        "vhi": {
+            "person_boxes": torch.tensor([[2.0, 2.0, 30.0, 70.0]]),
+            "vehicle_boxes": torch.tensor([[60.0, 20.0, 120.0, 80.0]]),
+            "scores": torch.tensor([[0.1, 0.7, 0.0, 0.0, 0.0]]),
+            "parts": torch.tensor([DOOR_FL]),
+        },
+    }
+    with_link = draw_vhi_prediction(image, pred)
+    assert with_link.shape == (H, W, 3) and with_link.dtype.name == "uint8"
+    # The link is yellow between the centres (16, 36) and (90, 50); without the pair (below pair_thresh) none.
+    yellow = np.asarray(LINK_COLOUR)
+    assert (with_link[30:45, 20:80] == yellow).all(-1).sum() > 20
+    no_link = draw_vhi_prediction(image, pred, pair_thresh=0.8)
+    assert not (no_link == yellow).all(-1).any() and no_link[30:40, 10:20].any()  # the skeleton stays

@@ -6,13 +6,25 @@ per-instance tensors or arrays in that image's pixels.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import torch
 
 from augment import overlay
 from augment.overlay import COLOURS, PART_COLOUR, state_text
+from augment.vocab import CATEGORY_PERSON, INTERACTION_LABELS, MOVABLE_PARTS
 
-__all__ = ["COLOURS", "PART_COLOUR", "draw_instances", "draw_prediction", "draw_target", "state_text", "to_uint8_rgb"]
+__all__ = [
+    "COLOURS",
+    "PART_COLOUR",
+    "draw_instances",
+    "draw_prediction",
+    "draw_target",
+    "draw_vhi_prediction",
+    "state_text",
+    "to_uint8_rgb",
+]
 
 
 def _np(x) -> np.ndarray:
@@ -91,3 +103,45 @@ def draw_prediction(image, pred: dict, score_thresh: float = 0.5) -> np.ndarray:
     return draw_instances(
         image, sel("boxes"), sel("labels"), sel("masks"), sel("part_masks"), sel("states"), sel("scores")
     )
+
+
+def draw_vhi_prediction(
+    image,
+    pred: dict,
+    score_thresh: float = 0.5,
+    pair_thresh: float = 0.3,
+    labels: Sequence[str] = INTERACTION_LABELS,
+    parts: Sequence[str] = MOVABLE_PARTS,
+) -> np.ndarray:
+    """Overlay of the VHI network's output: detections with score >= ``score_thresh`` (people with their
+    skeleton) and a link per detected pair (``pred["vhi"]``) whose top score is >= ``pair_thresh``,
+    captioned with its description ("get_out door_fl 0.62")."""
+    keep = _np(pred["scores"]) >= score_thresh
+
+    def sel(k):
+        return _np(pred[k])[keep] if k in pred else None
+
+    def binary(m):
+        return None if m is None else (m[:, 0] if m.ndim == 4 else m) >= 0.5
+
+    labs = sel("labels")
+    kps = sel("keypoints")
+    people = None if kps is None else [k if b == CATEGORY_PERSON else None for k, b in zip(kps, labs, strict=True)]
+    img = overlay.draw_instances(
+        to_uint8_rgb(image),
+        sel("boxes").reshape(-1, 4),
+        labs.reshape(-1),
+        masks=binary(sel("masks")),
+        part_masks=binary(sel("part_masks")),
+        states=sel("states"),
+        scores=sel("scores"),
+        keypoints=people,
+    )
+    pairs = pred.get("vhi")
+    if not pairs or len(pairs["scores"]) == 0:
+        return img
+    scores = _np(pairs["scores"])
+    top, cls = scores.max(1), scores.argmax(1)
+    show = np.where(top >= pair_thresh)[0]
+    captions = [f"{labels[cls[k]]} {parts[int(_np(pairs['parts'])[k])]} {top[k]:.2f}" for k in show]
+    return overlay.draw_links(img, _np(pairs["person_boxes"])[show], _np(pairs["vehicle_boxes"])[show], captions)

@@ -21,7 +21,7 @@ from vusnet.lit.module import VUSLitModule, _plain
 from vusnet.metrics.vhi import PersonEvaluator, VHIEvaluator
 from vusnet.models.vhi import VHINet, describe_pairs
 from vusnet.models.vhi_pairs import gt_pairs
-from vusnet.visualize import draw_prediction
+from vusnet.visualize import draw_vhi_prediction
 
 #: Prefixes of the two VHI settings: pairs of detected boxes, pairs of GT boxes.
 PAIR_SETTINGS = {"vhi": "vhi", "vhi_gt": "vhi_gt"}
@@ -96,9 +96,9 @@ class VHILitModule(VUSLitModule):
             self._keep_predictions(pairs["vhi"], targets)
         if stage == "val" and batch_idx == 0 and self.hparams.val_images and not self.trainer.sanity_checking:
             n, thr = self.hparams.val_images, self.hparams.vis_score_thresh
+            shown = [{**p, "vhi": v} for p, v in zip(preds[:n], pairs["vhi"][:n], strict=True)]
             self._log_images(
-                "val_predictions",
-                [draw_prediction(im, p, thr) for im, p in zip(images[:n], preds[:n], strict=True)],
+                "val_predictions", [draw_vhi_prediction(im, p, thr) for im, p in zip(images[:n], shown, strict=True)]
             )
 
     def _keep_predictions(self, pairs: list[dict], targets: list[dict]) -> None:
