@@ -21,6 +21,7 @@ from augment.edit import (
     render_scene,
 )
 from augment.edit.scene import PART_INDEX
+from augment.shading import linear_to_srgb, srgb_to_linear
 from augment.vocab import CATEGORY_CAR, CATEGORY_CAR_UNCOMMON, STATE_INDEX
 from tests.conftest import spread
 from tests.edit_scenes import make_scene, pose_front_left
@@ -197,7 +198,9 @@ def test_reverse_side_opening_and_envmap():
     # rear-left view: the opened door swings towards the camera showing its inside
     scene = make_scene([pose_front_left(heading=0.3, z=8.0)])
     motion = (PartMotion("door_fl", np.deg2rad(55.0)),)
-    on = edit_scene(scene, np.random.default_rng(0), EditConfig(envmap="image"), edits=[CarEdit(0, motion)])
+    on = edit_scene(
+        scene, np.random.default_rng(0), EditConfig(envmap="image", relight=False), edits=[CarEdit(0, motion)]
+    )
     off = edit_scene(scene, np.random.default_rng(0), EditConfig(envmap="none"), edits=[CarEdit(0, motion)])
     (lab,) = on.labels
     closed = render_scene(scene).mesh_id == 0
@@ -211,6 +214,62 @@ def test_reverse_side_opening_and_envmap():
     assert diff.sum() > 30  # the reverse side differs: shaded vs flat
     vals = off.image[diff].reshape(-1, 3)
     assert len(np.unique(vals, axis=0)) <= 3  # flat colour (one per part)
+
+
+def test_recorded_regions_cover_what_the_edit_wrote(scene):
+    from augment.edit import REGIONS
+
+    motion = (PartMotion("door_fl", np.deg2rad(55.0)), PartMotion("bonnet", np.deg2rad(40.0)))
+    res = edit_scene(
+        scene,
+        np.random.default_rng(0),
+        EditConfig(),
+        edits=[CarEdit(0, motion, ("headlight_left_turn",))],
+        record_regions=True,
+    )
+    assert set(res.regions) == set(REGIONS)
+    (lab,) = res.labels
+    changed = np.any(res.image != scene.image, axis=2)
+    written = np.any([res.regions[r] for r in REGIONS], axis=0)
+    glow = changed & ~written  # a lit lamp's glow spills around the lamp, the only unrecorded change
+    assert not (glow & ~_near(res.regions["lamps"], 12)).any()
+    assert res.regions["outer_side"].sum() > 100 and res.regions["lamps"].sum() > 0
+    # the moved part's two sides are the part mask; the regions do not overlap
+    moved_sides = res.regions["outer_side"] | res.regions["reverse_side"]
+    assert not (moved_sides & ~lab.part_mask).any()
+    total = sum(int(res.regions[r].sum()) for r in ("outer_side", "reverse_side", "opening"))
+    assert total == int((res.regions["outer_side"] | res.regions["reverse_side"] | res.regions["opening"]).sum())
+    assert edit_scene(scene, np.random.default_rng(0), EditConfig(), edits=[CarEdit(0, motion)]).regions is None
+
+
+def _near(mask: np.ndarray, radius: int) -> np.ndarray:
+    import cv2
+
+    return cv2.dilate(mask.astype(np.uint8), np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)) > 0
+
+
+def test_relighting_follows_the_light(scene):
+    from augment.edit.movable import part_rotation, relight_moved, render_opened
+    from augment.shading import EnvMap
+
+    car = scene.cars[0]
+    opened = render_opened(car, DOOR_OPEN, scene.K, *scene.size)
+    rows, cols = np.nonzero(opened.moved & ~opened.raster.backface)
+    assert rows.size > 100
+    rgb = np.full((rows.size, 3), 128.0, np.float32)
+    uniform = EnvMap(np.full((16, 32, 3), 0.5, np.float32), sun_direction=[0, -1, 0], sun_irradiance=[0, 0, 0])
+    np.testing.assert_allclose(relight_moved(rgb, rows, cols, car, opened, uniform), rgb, atol=1.0)
+    # A black sky and a sun along the closed door's outward normal (the car's left, camera frame): the
+    # opened door (55 degrees) turns away from the sun and darkens; with the sun along its opened
+    # normal it brightens. Both by the cosine of the turn, in linear RGB.
+    R = pose_to_rt(car.pose)[0]
+    R_o, _ = part_rotation(car, DOOR_OPEN[0])
+    left = np.asarray(car.parts.frame["left"], float)
+    for normal, expect in ((R @ left, np.cos(np.deg2rad(55.0))), (R @ R_o @ left, 1 / np.cos(np.deg2rad(55.0)))):
+        sun = EnvMap(np.zeros((16, 32, 3), np.float32), sun_direction=normal, sun_irradiance=[3, 3, 3])
+        out = relight_moved(rgb, rows, cols, car, opened, sun)
+        want = linear_to_srgb(srgb_to_linear(np.array([[128.0, 128.0, 128.0]])) * expect)[0]
+        assert np.median(out[:, 0]) == pytest.approx(float(want[0]), abs=2), (expect, np.median(out[:, 0]))
 
 
 def test_real_models_with_fixture_parts_open_a_door(real_instances, real_parts_dir):

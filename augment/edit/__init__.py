@@ -6,7 +6,7 @@ scene, cached model data, full-scene render), ``sampler`` (what to edit), ``mova
 pasting), ``lights`` (lamps with glow), ``labels`` (masks, boxes, state vectors).
 """
 
-from augment.edit.edit import STAGES, EditResult, apply_car_edit, car_stats, edit_scene
+from augment.edit.edit import REGIONS, STAGES, EditResult, apply_car_edit, car_stats, edit_scene
 from augment.edit.labels import CarLabel, state_vector
 from augment.edit.movable import WARPS, PartMotion, knn_fill
 from augment.edit.sampler import SKIP_REASONS, CarEdit, EditConfig, plan_edits
@@ -14,6 +14,7 @@ from augment.edit.scene import Scene, SceneCar, model_data, render_scene
 from augment.masks import bbox_from_mask
 
 __all__ = [
+    "REGIONS",
     "STAGES",
     "WARPS",
     "SKIP_REASONS",

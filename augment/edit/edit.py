@@ -24,6 +24,7 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from augment.camera import pose_to_rt
@@ -31,7 +32,7 @@ from augment.edit.composite import composite_layer
 from augment.edit.invisible import estimate_env_map, fill_interior, interior_patch, material_for, shade_reverse_side
 from augment.edit.labels import CarLabel, build_labels, pixels_by_car
 from augment.edit.lights import lamp_colours, light_lamp
-from augment.edit.movable import render_opened, warp_forward_knn, warp_inverse
+from augment.edit.movable import relight_moved, render_opened, warp_forward_knn, warp_inverse
 from augment.edit.sampler import CarEdit, CarStats, EditConfig, plan_edits
 from augment.edit.scene import PART_INDEX, RasterPool, Scene, model_data, posed_vertices, projected_crop, render_scene
 from augment.raster import DEFAULT_NEAR, Raster, rasterize
@@ -39,6 +40,9 @@ from augment.shading import EnvMap
 from augment.vocab import PART_NAMES, PART_OPEN_STATE
 
 STAGES = ("render", "warp", "fill", "invisible", "lights", "human", "labels")
+#: What each pixel an edit wrote shows (``edit_scene(record_regions=True)``): the moved part's outer side
+#: (warped, relit), its reverse side (shaded), the revealed body opening (interior), a switched lamp.
+REGIONS = ("outer_side", "reverse_side", "opening", "lamps")
 
 _POOL = RasterPool()
 
@@ -55,6 +59,8 @@ class EditResult:
         timings: stage -> milliseconds summed over the image (``STAGES``).
         env_map: the environment map estimated from the image, if one was needed.
         people: ``augment.human.synth.PersonLabel`` per person added (``EditConfig.p_human``).
+        regions: with ``record_regions=True``, (H, W) bool per :data:`REGIONS` name: the pixels the edit
+            wrote as that region (in the final image); otherwise None.
     """
 
     image: np.ndarray
@@ -64,6 +70,7 @@ class EditResult:
     timings: dict[str, float] = field(default_factory=dict)
     env_map: EnvMap | None = None
     people: list = field(default_factory=list)
+    regions: dict[str, np.ndarray] | None = None
 
 
 def _tick(timings: dict, stage: str, t0: float) -> float:
@@ -98,13 +105,31 @@ def _windows_alone(windows: list) -> list[bool]:
     return alone
 
 
-def car_stats(scene: Scene, state: Raster, own_pixels_min: float | None = None) -> list[CarStats]:
+def own_pixels_bound(u: np.ndarray, v: np.ndarray, height: int, width: int) -> float:
+    """An upper bound of the pixels a mesh whose vertices project to ``(u, v)`` (pixels) covers inside the
+    image: its triangles lie in the convex hull of the projected vertices; clipped to the image's pixel
+    centres that hull has area A and perimeter P, and a convex region holds at most A + P/2 + 1 lattice
+    points (Nosarzewska); A + P + 1 leaves half a pixel around the hull for rounding."""
+    pts = np.stack([u, v], axis=1).astype(np.float32)
+    hull = cv2.convexHull(pts)
+    frame = np.array([[0, 0], [width - 1, 0], [width - 1, height - 1], [0, height - 1]], dtype=np.float32)
+    area, clipped = cv2.intersectConvexConvex(hull, frame)
+    if clipped is None or area <= 0:
+        return float(cv2.contourArea(hull) + cv2.arcLength(hull, True) + 1.0)
+    return float(area + cv2.arcLength(clipped, True) + 1.0)
+
+
+def car_stats(
+    scene: Scene, state: Raster, own_pixels_min: float | None = None, visible_fraction: float | None = None
+) -> list[CarStats]:
     """Visibility, truncation and visible part pixels of every car, from the full-scene raster.
 
     ``own_pixels_min``: cars in front of the camera with at least this many visible pixels are also
     rendered alone, for ``CarStats.own_pixels`` (the occlusion filter ``min_visible_fraction``); the others
-    keep ``own_pixels = 0`` (unknown). None: no car is. A car whose projected window meets no other car's
-    is not rendered again: nothing can hide it, so its own pixels are its visible pixels.
+    keep ``own_pixels = 0`` (unknown). None: no car is. A car is not rendered again, and gets its visible
+    pixels as its own, when nothing can hide it (its projected window meets no other car's) or when its
+    visible pixels are already at least ``visible_fraction`` (the filter's ``min_visible_fraction``, in
+    (0, 1]) of an upper bound of its own pixels (:func:`own_pixels_bound`): the filter passes it either way.
     """
     H, W = scene.size
     pix, starts = pixels_by_car(state.mesh_id, len(scene.cars))
@@ -143,7 +168,12 @@ def car_stats(scene: Scene, state: Raster, own_pixels_min: float | None = None) 
             ign = float(scene.ignore_mask.ravel()[pix[starts[i] : starts[i + 1]]].mean())
         own_px = 0
         if own_pixels_min is not None and car.parts is not None and trunc < 1.0 and counts[i] >= own_pixels_min:
-            own_px = int(counts[i]) if alone[i] else _own_pixels(car, scene.K, H, W, P, windows[i])
+            passes = (
+                visible_fraction is not None
+                and 0.0 < visible_fraction <= 1.0
+                and counts[i] >= visible_fraction * own_pixels_bound(u, v, H, W)
+            )
+            own_px = int(counts[i]) if alone[i] or passes else _own_pixels(car, scene.K, H, W, P, windows[i])
         out.append(
             CarStats(
                 visible_pixels=int(counts[i]),
@@ -185,9 +215,11 @@ def apply_car_edit(
     env: EnvMap | None,
     timings: dict,
     pool: RasterPool | None = None,
+    regions: dict[str, np.ndarray] | None = None,
 ) -> dict | None:
     """Apply one car's edit in place (image and scene state). Returns the label info for
-    :func:`~augment.edit.labels.build_labels` or None when nothing of the car could be edited."""
+    :func:`~augment.edit.labels.build_labels` or None when nothing of the car could be edited.
+    ``regions``: (H, W) bool masks per :data:`REGIONS` name, updated with the pixels written."""
     H, W = scene.size
     i = edit.car_index
     car = scene.cars[i]
@@ -224,6 +256,9 @@ def apply_car_edit(
             img_crop = image[sl]
             layer = img_crop.astype(np.float32)
             layer[front] = rgb_front[front]
+            if config.relight and env is not None and front.any():
+                fr, fc = np.nonzero(front)
+                layer[fr, fc] = relight_moved(rgb_front[fr, fc], fr, fc, car, opened, env)
             fallback = _paint_colour(img_crop, owner_c, np.full(3, 128.0, np.float32))
             if reverse.any():
                 rr, cc = np.nonzero(reverse)
@@ -256,6 +291,11 @@ def apply_car_edit(
             won = composite_layer(image, state, i, crop, layer, layer_mask, layer_depth, layer_face, r.backface)
             part_mask = np.zeros((H, W), dtype=bool)
             part_mask[sl] = won & opened.moved
+            if regions is not None:
+                for mask in regions.values():  # a nearer car's edit overwrites a farther one's pixels
+                    mask[sl] &= ~won
+                for name, written in (("outer_side", front), ("reverse_side", reverse), ("opening", interior)):
+                    regions[name][sl] |= won & written
             for m in edit.motions:
                 items.append(PART_OPEN_STATE[m.part])
                 parts.append(m.part)
@@ -279,6 +319,8 @@ def apply_car_edit(
                 z_lamp = float(np.median(depth_c[rr, cc]))
                 other = (state.mesh_id[sl] >= 0) & ~owner_c & (depth_c < z_lamp)
                 light_lamp(img_crop, rr, cc, colour, glow_mask=~other)
+                if regions is not None:
+                    regions["lamps"][sl][rr, cc] = True
                 if part_mask is None:
                     part_mask = np.zeros((H, W), dtype=bool)
                 part_mask[sl][rr, cc] = True
@@ -298,6 +340,7 @@ def edit_scene(
     config: EditConfig | None = None,
     edits: list[CarEdit] | None = None,
     pool: RasterPool | None = _POOL,
+    record_regions: bool = False,
 ) -> EditResult:
     """Edit a scene: draw edits with the sampler (or apply ``edits`` as given) and label the result.
 
@@ -307,6 +350,8 @@ def edit_scene(
         config: editing settings (defaults: ``EditConfig()``).
         edits: explicit edits (skips the sampler; used by tests, previews and benchmarks).
         pool: raster buffer pool (one per worker process by default).
+        record_regions: also return which pixels the edit wrote as which region (``EditResult.regions``;
+            for the fidelity benchmark).
     """
     config = config or EditConfig()
     timings = {s: 0.0 for s in STAGES}
@@ -316,7 +361,8 @@ def edit_scene(
     stats_t = time.perf_counter()
     if edits is None:
         own_min = config.min_area * config.pixel_scale(scene.size[1]) if config.min_visible_fraction > 0 else None
-        edits, reasons = plan_edits(scene, car_stats(scene, state, own_pixels_min=own_min), config, rng)
+        stats = car_stats(scene, state, own_pixels_min=own_min, visible_fraction=config.min_visible_fraction)
+        edits, reasons = plan_edits(scene, stats, config, rng)
     else:
         reasons = Counter(edited=len(edits))
     timings["labels"] += (time.perf_counter() - stats_t) * 1e3
@@ -330,8 +376,9 @@ def edit_scene(
     order = sorted(edits, key=lambda e: -float(pose_to_rt(scene.cars[e.car_index].pose)[1][2]))
     info: dict[int, dict] = {}
     applied = []
+    regions = {name: np.zeros(scene.size, dtype=bool) for name in REGIONS} if record_regions else None
     for e in order:
-        res = apply_car_edit(image, state, scene, e, config, rng, env, timings, pool)
+        res = apply_car_edit(image, state, scene, e, config, rng, env, timings, pool, regions)
         if res is not None:
             info[e.car_index] = res
             applied.append(e)
@@ -361,5 +408,12 @@ def edit_scene(
     _tick(timings, "labels", t)
     reasons["edited"] = len(applied)
     return EditResult(
-        image=image, labels=labels, edits=applied, stats=reasons, timings=timings, env_map=env, people=people
+        image=image,
+        labels=labels,
+        edits=applied,
+        stats=reasons,
+        timings=timings,
+        env_map=env,
+        people=people,
+        regions=regions,
     )

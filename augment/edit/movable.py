@@ -28,6 +28,7 @@ from scipy.spatial import cKDTree
 from augment.camera import axis_angle_rotation, backproject, pose_to_rt, project
 from augment.edit.scene import PART_INDEX, Crop, ModelData, RasterPool, SceneCar, model_data, projected_crop
 from augment.raster import Raster, rasterize
+from augment.shading import EnvMap, diffuse_irradiance, linear_to_srgb, srgb_to_linear
 
 WARPS = ("inverse", "forward_knn")
 KNN_K = 8  # eqs. 3-4
@@ -122,6 +123,41 @@ def render_opened(
         vertices_open=opened,
         motions=tuple(motions),
     )
+
+
+def relight_moved(
+    rgb: np.ndarray, rows: np.ndarray, cols: np.ndarray, car: SceneCar, opened: OpenedCar, env: EnvMap
+) -> np.ndarray:
+    """Relight the moved part's outer-side pixels for their new orientation.
+
+    The warp (eqs. 1-4) carries each surface point's colour from the closed image, lit as the part faced
+    before it turned; under the scene's environment map a Lambertian surface's radiance scales with its
+    irradiance, so each pixel is multiplied (in linear RGB) by ``E(R n) / E(n)``, ``n`` the face's
+    closed normal and ``R`` its part's rotation (both in the camera frame, turned towards the camera).
+
+    Args:
+        rgb: (N, 3) float sRGB 0-255 warped colours of the pixels (``rows``, ``cols``) of ``opened``'s crop.
+        car, opened: the edited car and its opened render. env: the scene's lighting (camera frame).
+    Returns:
+        (N, 3) float32 sRGB 0-255.
+    """
+    data = model_data(car)
+    R, _ = pose_to_rt(car.pose)
+    fid = opened.raster.face_id[rows, cols]
+    n_closed = data.face_normals[fid] @ R.T
+    n_open = n_closed.copy()
+    part = opened.face_part[rows, cols]
+    for m in opened.motions:
+        sel = part == PART_INDEX[m.part]
+        R_o, _ = part_rotation(car, m)
+        n_open[sel] = data.face_normals[fid[sel]] @ R_o.T @ R.T
+    # The pixel's ray: facing the camera in the opened pose decides the sign of both normals.
+    ray = np.stack([cols + opened.crop.x0 - opened.K_full[0, 2], rows + opened.crop.y0 - opened.K_full[1, 2]], 1)
+    ray = np.c_[ray / np.array([opened.K_full[0, 0], opened.K_full[1, 1]]), np.ones(len(rows))]
+    sign = np.where(np.sum(n_open * ray, axis=1) > 0, -1.0, 1.0)[:, None]
+    ratio = diffuse_irradiance(env, n_open * sign) / np.maximum(diffuse_irradiance(env, n_closed * sign), 1e-6)
+    linear = srgb_to_linear(np.clip(rgb, 0, 255)) * np.clip(ratio, 0.25, 4.0)
+    return linear_to_srgb(linear).astype(np.float32)
 
 
 # ------------------------------------------------------------------------------------------- eqs. 3-4

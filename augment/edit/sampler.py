@@ -52,6 +52,8 @@ class EditConfig:
             another width scales them by the area ratio (None: thresholds in the scene's own pixels).
         warp: ``inverse`` | ``forward_knn`` (paper); interior: ``gray`` | ``dark`` | ``patch``;
         envmap: ``image`` | ``none``; bilateral: apply the filter after forward_knn; gray: interior level.
+        relight: with ``envmap=image``, relight the moved part's outer side for its new orientation
+            (``augment.edit.movable.relight_moved``); False keeps the warped colours as they are.
         p_human: probability that an edited car with an opened door, trunk or bonnet gets a person
             interacting with it (VHI data, ``augment.human``; 0 = VUS only, the body asset is not loaded).
         max_humans: at most this many people per image.
@@ -77,6 +79,7 @@ class EditConfig:
     envmap: str = "image"
     bilateral: bool = True
     gray: int = 72
+    relight: bool = True
     p_human: float = 0.0
     max_humans: int = 2
 

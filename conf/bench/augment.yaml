@@ -14,4 +14,5 @@ world: ""  # an existing paired world (skips the build)
 models_dir: ${vusnet_shared:}/apollocar3d/car_models_json
 parts_dir: auto
 poses_dir: ${vusnet_shared:}/apollocar3d/car_poses
+relight: true  # relight the moved outer side (EditConfig.relight); false: the warped colours as they are
 out: ""

@@ -43,6 +43,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from augment.edit import REGIONS
 from datamodules.shaded_scenes import build_scene, load_real, render_shaded
 from vusnet.bench.common import median, parse_kv, print_table, write_json
 from vusnet.paths import PROJECT_ROOT, SHARED_DIR, cache_dir
@@ -103,13 +104,25 @@ WARP_NAMES = ("forward_knn", "inverse")
 ENVMAP_KEYS = ("envmap", "no_envmap")
 
 
-class _FidelityAccumulator:
-    """Per-pair PSNR/SSIM of every (warp, envmap) edit and of the unedited closed image; medians."""
+#: A region counts in a pair when the edit wrote at least this many of its pixels.
+MIN_REGION_PIXELS = 50
 
-    def __init__(self):
+
+class _FidelityAccumulator:
+    """Per-pair PSNR/SSIM of every (warp, envmap) edit and of the unedited closed image; medians.
+
+    Besides the whole opened part, the PSNR is broken down by what the edit wrote
+    (``augment.edit.REGIONS``: the moved outer side, its reverse side, the revealed opening, lamps),
+    each against the unedited image over the same pixels.
+    """
+
+    def __init__(self, relight: bool = True):
+        self.relight = relight
         self.values = {(w, e): ([], []) for w in WARP_NAMES for e in ENVMAP_KEYS}
         self.unedited = ([], [])
         self.wins = {k: 0 for k in self.values}  # pairs where the edit's PSNR beats the unedited image's
+        self.regions = {(w, e): {r: [] for r in REGIONS} for w in WARP_NAMES for e in ENVMAP_KEYS}
+        self.unedited_regions = {(w, e): {r: [] for r in REGIONS} for w in WARP_NAMES for e in ENVMAP_KEYS}
         self.count = 0
 
     def measure(self, scene, car_index: int, motion: tuple, truth: np.ndarray, region: np.ndarray) -> None:
@@ -121,23 +134,34 @@ class _FidelityAccumulator:
         self.unedited[1].append(s0)
         for w in WARP_NAMES:
             for e in ENVMAP_KEYS:
-                cfg = EditConfig(warp=w, envmap="image" if e == "envmap" else "none")
-                res = edit_scene(scene, np.random.default_rng(0), cfg, edits=[CarEdit(car_index, motion, ())])
+                cfg = EditConfig(warp=w, envmap="image" if e == "envmap" else "none", relight=self.relight)
+                res = edit_scene(
+                    scene, np.random.default_rng(0), cfg, edits=[CarEdit(car_index, motion, ())], record_regions=True
+                )
                 if not res.edits:
                     raise RuntimeError(f"{scene.image_id or 'scene'}: edit of car {car_index} {motion} not applied")
                 p, ss = _psnr_ssim(res.image, truth, region)
                 self.values[(w, e)][0].append(p)
                 self.values[(w, e)][1].append(ss)
                 self.wins[(w, e)] += int(p > p0)
+                for name, mask in res.regions.items():
+                    if int(mask.sum()) >= MIN_REGION_PIXELS:
+                        self.regions[(w, e)][name].append(_psnr(res.image, truth, mask))
+                        self.unedited_regions[(w, e)][name].append(_psnr(scene.image, truth, mask))
         self.count += 1
 
     def result(self) -> dict:
+        def region_medians(values: dict[str, list]) -> dict:
+            return {r: {"psnr": median(v) if v else float("nan"), "count": len(v)} for r, v in values.items()}
+
         out = {
             w: {
                 e: {
                     "psnr": median(self.values[(w, e)][0]),
                     "ssim": median(self.values[(w, e)][1]),
                     "beats_unedited": self.wins[(w, e)] / self.count if self.count else float("nan"),
+                    "regions": region_medians(self.regions[(w, e)]),
+                    "unedited_regions": region_medians(self.unedited_regions[(w, e)]),
                 }
                 for e in ENVMAP_KEYS
             }
@@ -145,16 +169,23 @@ class _FidelityAccumulator:
         }
         out["unedited"] = {"psnr": median(self.unedited[0]), "ssim": median(self.unedited[1])}
         out["count"] = self.count
+        out["relight"] = self.relight
         return out
 
 
-def _fidelity(models, pose_files, size, max_pairs=24, seed=0) -> dict:
+def _psnr(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:
+    """PSNR (dB) of two uint8 images over ``mask``."""
+    d = a[mask].astype(np.float64) - b[mask].astype(np.float64)
+    return float(10 * np.log10(255.0**2 / max(float(np.mean(d * d)), 1e-10)))
+
+
+def _fidelity(models, pose_files, size, max_pairs=24, seed=0, relight=True) -> dict:
     """Stand-in renders of real models (:func:`render_shaded`) closed and opened; ``fidelity_real.*``."""
     from augment.edit import PartMotion, car_stats, render_scene
     from augment.edit.movable import render_opened
 
     rng = np.random.default_rng(seed)
-    acc = _FidelityAccumulator()
+    acc = _FidelityAccumulator(relight)
     for cars in pose_files:
         if acc.count >= max_pairs:
             break
@@ -310,14 +341,14 @@ class PairedWorldScenes:
         return Scene(image=pair.closed, K=np.asarray(meta["K"], np.float64), cars=cars, image_id=pair.pair_id)
 
 
-def paired_fidelity(world_dir: str | Path, min_region: int = 50) -> dict:
+def paired_fidelity(world_dir: str | Path, min_region: int = 50, relight: bool = True) -> dict:
     """Fidelity over every pair of a paired world (``fidelity.*``); pairs whose opened part shows fewer
     than ``min_region`` pixels in the ground truth are skipped and counted (``skipped_small_region``)."""
     from augment.edit import PartMotion
     from datamodules.synthetic import load_pairs
 
     scenes = PairedWorldScenes(world_dir)
-    acc = _FidelityAccumulator()
+    acc = _FidelityAccumulator(relight)
     pairs = load_pairs(world_dir)
     skipped = 0
     for pair in pairs:
@@ -343,6 +374,14 @@ def _print_fidelity(title: str, fid: dict) -> None:
     ]
     rows.append(["unedited (closed image)", "-", fid["unedited"]["psnr"], fid["unedited"]["ssim"], "-"])
     print_table(["warp", "envmap", "PSNR dB", "SSIM", "PSNR beats unedited"], rows)
+    print(f"\nmedian PSNR dB by region (pairs with >= {MIN_REGION_PIXELS} pixels of it), relight={fid['relight']}")
+    rows = []
+    for w in WARP_NAMES:
+        for e in ENVMAP_KEYS:
+            reg, une = fid[w][e]["regions"], fid[w][e]["unedited_regions"]
+            rows.append([w, e] + [f"{reg[r]['psnr']:.2f} ({reg[r]['count']})" for r in REGIONS])
+            rows.append(["  unedited, same pixels", ""] + [f"{une[r]['psnr']:.2f}" for r in REGIONS])
+    print_table(["warp", "envmap", *REGIONS], rows)
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -370,6 +409,7 @@ def main(argv: list[str]) -> dict:
             "models_dir": str(SHARED_DIR / "apollocar3d" / "car_models_json"),
             "parts_dir": "auto",
             "poses_dir": str(SHARED_DIR / "apollocar3d" / "car_poses"),
+            "relight": True,
             "out": "",
         },
     )
@@ -418,13 +458,13 @@ def main(argv: list[str]) -> dict:
                 args["poses_dir"],
             )
             world = ensure_world(settings, progress=False)
-        fid = paired_fidelity(world)
+        fid = paired_fidelity(world, relight=args["relight"])
         fid["world"] = str(world)
         fid["world_models"] = args["world_models"] if not args["world"] else "given"
         result["fidelity"] = fid
         _print_fidelity(f"fidelity, synthetic world paired renders ({world.name})", fid)
     if args["fidelity"] and source in ("real", "both"):
-        fid = _fidelity(models, poses, half, max_pairs=args["pairs"])
+        fid = _fidelity(models, poses, half, max_pairs=args["pairs"], relight=args["relight"])
         result["fidelity_real"] = fid
         _print_fidelity(f"fidelity, real models, stand-in renders at {half[0]}x{half[1]}", fid)
     write_json(result, "augment", args["out"] or None)
