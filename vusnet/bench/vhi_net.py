@@ -121,8 +121,7 @@ def main(argv: list[str]) -> dict:
         "detector_ms": median(det_ms),
         "vhi_head_ms": median(head_ms),
         "ratio": median(head_ms) / median(det_ms),
-        "head_parameters_m": sum(p.numel() for n, p in net.named_parameters() if not n.startswith("detector."))
-        / 1e6,
+        "head_parameters_m": sum(p.numel() for n, p in net.named_parameters() if not n.startswith("detector.")) / 1e6,
         "device": str(device),
         "threads": torch.get_num_threads(),
         "machine": platform.processor() or platform.machine(),

@@ -361,9 +361,7 @@ class VHINet(nn.Module):
             zero = inter.sum() * 0 + interactive.sum() * 0 + part_logits.sum() * 0
             return dict.fromkeys(VHI_LOSS_NAMES, zero)
         positive = parts >= 0
-        part_loss = (
-            F.cross_entropy(part_logits[positive], parts[positive]) if positive.any() else part_logits.sum() * 0
-        )
+        part_loss = F.cross_entropy(part_logits[positive], parts[positive]) if positive.any() else part_logits.sum() * 0
         return {
             "loss_vhi_interaction": F.binary_cross_entropy_with_logits(inter, labels),
             "loss_vhi_interactiveness": F.binary_cross_entropy_with_logits(interactive, labels.any(1).float()),

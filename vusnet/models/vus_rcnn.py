@@ -267,14 +267,7 @@ class VUSMaskRCNN(GeneralizedRCNN):
                 keep &= sum((lab == c for c in self.keep_labels), start=lab.new_zeros(lab.shape, dtype=bool))
             n = len(boxes)
             t = {
-                k: (
-                    v[keep]
-                    if isinstance(v, Tensor)
-                    and v.dim() > 0
-                    and len(v) == n
-                    and k in INSTANCE_FIELDS
-                    else v
-                )
+                k: (v[keep] if isinstance(v, Tensor) and v.dim() > 0 and len(v) == n and k in INSTANCE_FIELDS else v)
                 for k, v in t.items()
             }
             if "interactions" in t and not bool(keep.all()):
