@@ -82,6 +82,12 @@ def test_each_bench_config_lists_the_module_options_and_defaults(name):
             assert got == value and type(got) is type(value), (key, got, value)
 
 
+def test_every_benchmark_module_has_a_config():
+    helpers = {"__init__", "common", "numpy_zbuffer", "raycast_reference"}
+    modules = {p.stem for p in (REPO / "vusnet" / "bench").glob("*.py")} - helpers
+    assert modules == set(BENCHMARKS), "add conf/bench/<name>.yaml for: " + ", ".join(sorted(modules - set(BENCHMARKS)))
+
+
 def _run(args: list[str], cwd: Path, env: dict) -> subprocess.CompletedProcess:
     return subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
 

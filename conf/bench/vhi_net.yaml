@@ -1,15 +1,15 @@
-# vusnet-bench vhi_net: cost of the VHI head at 15 people x 15 vehicles (225 pairs) against the detector's
-# forward pass on the same image (inference, one image).
+# vusnet-bench vhi_net: the VHI head at people x vehicles pairs against the detector's forward on the same
+# image (random weights, timing only).
 name: vhi_net
 backbone: resnet50
 backbones: two_frozen
-width: 846                 # 1/4 of ApolloCar3D's width; the height keeps its aspect ratio
+width: 846
 people: 15
 vehicles: 15
 hidden: 256
-keypoint_layers: 8x512     # torchvision's keypoint head
+keypoint_layers: 8x512
 repeat: 3
 warmup: 1
-threads: 0                 # torch threads (0: torch's default)
+threads: 0
 device: cpu
 out: ""
