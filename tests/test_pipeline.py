@@ -133,3 +133,31 @@ def test_pipeline_benchmark_on_a_tiny_tree(world):
     assert all(c["labels_identical"] for c in result["comparisons"]) and len(result["comparisons"]) == 2
     assert [w["workers"] for w in result["workers"]] == [1] and result["workers"][0]["samples_per_s"] > 0
     report(result)
+
+
+def test_own_pixel_bound_holds_and_the_occlusion_filter_decides_as_before(world):
+    """The hull bound is never below a car's pixels rendered alone, and the stats that skip the second
+    render for cars the bound already passes give the occlusion filter the same answer for every car."""
+    from augment.edit.edit import _own_pixels, car_stats, own_pixels_bound
+    from augment.edit.scene import posed_vertices, render_scene
+
+    source = ApolloSceneSource(world, split="train")
+    checked = skipped = 0
+    for index in range(len(source)):
+        scene = source.scene(index)
+        H, W = scene.size
+        state = render_scene(scene)
+        full = car_stats(scene, state, own_pixels_min=1)
+        fast = car_stats(scene, state, own_pixels_min=1, visible_fraction=0.6)
+        for car, a, b in zip(scene.cars, full, fast, strict=True):
+            P = posed_vertices(car)
+            if (P[:, 2] < 0.05).any():
+                continue
+            p = P @ scene.K.T
+            own = _own_pixels(car, scene.K, H, W)
+            assert own <= own_pixels_bound(p[:, 0] / p[:, 2], p[:, 1] / p[:, 2], H, W)
+            occluded = [s.own_pixels > 0 and s.visible_pixels < 0.6 * s.own_pixels for s in (a, b)]
+            assert occluded[0] == occluded[1]
+            checked += 1
+            skipped += a.own_pixels != b.own_pixels
+    assert checked >= 6 and skipped >= 1  # the shortcut was taken and checked
