@@ -45,7 +45,6 @@ def test_commands_do_not_import_the_benchmarks():
         if path.name == "bench.py":
             continue
         for line, module in imported_top_packages(path):
-            # vusnet.bench.common's key=value parser is shared with commands not yet on Hydra
-            if module.startswith("vusnet.bench") and module != "vusnet.bench.common":
+            if module.startswith("vusnet.bench"):
                 bad.append(f"{path.relative_to(REPO)}:{line} imports {module}")
     assert not bad, "\n".join(bad)
