@@ -12,14 +12,19 @@ Measured, for each training size and augment config, in this process with one to
 (= one worker core): ``passes`` timed passes over ``epochs`` epochs of the tree (a new edit draw per
 epoch), after one untimed warm-up pass (numba compilation, model caches: what persistent workers keep).
 Throughput = samples / wall time of a pass (median over passes); stage times = mean per sample within a
-pass (median over passes). ``compare_decode=true`` also runs the full-resolution decode
-(``reduced_decode=false``) in the same run and checks that both give identical labels. ``workers=1,2``
+pass (median over passes). Variants of a configuration run their passes in turn, so drift in the machine's
+load hits them alike, and speed-ups are medians of per-round ratios: ``compare_decode=true`` adds the
+full-resolution decode (``reduced_decode=false``); ``baseline=DIR`` adds another source tree of the
+project (e.g. the code before a change, with this file copied in), run by :func:`serve` in a subprocess
+with the full decode. Every variant's labels (all target tensors but the image) are compared by digest.
+``workers=1,2``
 then times a DataLoader (``datamodules.datamodule.WorkerLoader``, batch ``batch_size``) with that many
 worker processes over the same samples (wall time of a second pass; persistent workers), for the scaling.
 
 Options (``key=value``): ``root``, ``split`` (train), ``images`` (8), ``cars`` (10), ``sizes``
 (``1333x1068,846x677``), ``augments`` (``none,vus,vus_vhi``), ``epochs`` (2), ``passes`` (3), ``workers``
-(``1,2``; empty: none), ``batch_size`` (2), ``compare_decode`` (true), ``seed`` (0), ``out`` (JSON).
+(``1,2``; empty: none), ``batch_size`` (2), ``compare_decode`` (true), ``baseline``, ``seed`` (0), ``out``
+(JSON).
 :func:`run` takes the same as keyword arguments and returns the result dict.
 """
 
@@ -35,11 +40,10 @@ from pathlib import Path
 
 import numpy as np
 
+from augment.camera import APOLLO_IMAGE_SIZE
 from vusnet.bench.common import median, parse_kv, print_table, write_json
 from vusnet.paths import CONF_DIR, OUTPUTS_DIR
 
-#: ApolloCar3D's image size (W, H).
-REAL_SIZE = (3384, 2710)
 #: The GPU figure the throughput is compared with (images/s a data pipeline must sustain).
 GPU_REFERENCE = {
     "images_per_s": 16 / 0.261,
@@ -80,7 +84,7 @@ def bench_world(images: int, cars: int, seed: int = 0, cache_root: Path | None =
     settings = {
         "num_images": int(images),
         "num_test_images": 0,
-        "resolution": REAL_SIZE,
+        "resolution": APOLLO_IMAGE_SIZE,
         "cars_per_image": (max(1, cars - 1), cars + 1),
         "val_fraction": 0.0,
         "seed": int(seed),
