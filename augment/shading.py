@@ -294,14 +294,6 @@ def shade(
     return diffuse + spec_sun + spec_env + emit
 
 
-def diffuse_irradiance(env: EnvMap, normals: np.ndarray) -> np.ndarray:
-    """(N, 3) float64 linear irradiance of a Lambertian surface: sky map plus unshadowed sun, for
-    (N, 3) unit ``normals`` in the map's frame (the diffuse term of :func:`shade` without the albedo)."""
-    n = _normalize(normals)
-    ndl = np.clip(n @ env.sun_direction, 0.0, 1.0)
-    return env.irradiance(n) + ndl[:, None] * env.sun_irradiance[None, :]
-
-
 def linear_to_srgb(rgb: np.ndarray) -> np.ndarray:
     """Linear float (..., 3) -> uint8 sRGB (clipped to [0, 1] first)."""
     x = np.clip(np.asarray(rgb, dtype=np.float64), 0.0, 1.0)
@@ -329,7 +321,6 @@ def srgb_to_linear(img: np.ndarray) -> np.ndarray:
 __all__ = [
     "EnvMap",
     "shade",
-    "diffuse_irradiance",
     "linear_to_srgb",
     "srgb_to_linear",
     "latlong_directions",

@@ -28,7 +28,7 @@ from scipy.spatial import cKDTree
 from augment.camera import axis_angle_rotation, backproject, pose_to_rt, project
 from augment.edit.scene import PART_INDEX, Crop, ModelData, RasterPool, SceneCar, model_data, projected_crop
 from augment.raster import Raster, rasterize
-from augment.shading import EnvMap, diffuse_irradiance, linear_to_srgb, srgb_to_linear
+from augment.shading import EnvMap, linear_to_srgb, shade, srgb_to_linear
 
 WARPS = ("inverse", "forward_knn")
 KNN_K = 8  # eqs. 3-4
@@ -125,15 +125,24 @@ def render_opened(
     )
 
 
+#: Car paint as the relighting models it: Fresnel reflectance at normal incidence and GGX roughness of a
+#: clear-coated paint (glossy: the environment's reflection moves over the panel as it turns).
+PAINT_SPECULAR = 0.05
+PAINT_ROUGHNESS = 0.3
+
+
 def relight_moved(
     rgb: np.ndarray, rows: np.ndarray, cols: np.ndarray, car: SceneCar, opened: OpenedCar, env: EnvMap
 ) -> np.ndarray:
-    """Relight the moved part's outer-side pixels for their new orientation.
+    """Re-shade the moved part's outer-side pixels for their new orientation.
 
     The warp (eqs. 1-4) carries each surface point's colour from the closed image, lit as the part faced
-    before it turned; under the scene's environment map a Lambertian surface's radiance scales with its
-    irradiance, so each pixel is multiplied (in linear RGB) by ``E(R n) / E(n)``, ``n`` the face's
-    closed normal and ``R`` its part's rotation (both in the camera frame, turned towards the camera).
+    before it turned. Under the scene's environment map and a paint material (diffuse + GGX/Fresnel
+    specular, ``augment.shading.shade``) the closed colour gives the point's albedo,
+    ``(L - S(n)) / D(n)`` with ``D`` the diffuse and ``S`` the specular radiance at its closed normal
+    ``n``, and the pixel changes by the model's change at the turned normal ``R n``:
+    ``L + albedo (D(R n) - D(n)) + S(R n) - S(n)`` (``R`` the part's rotation; both normals in the camera
+    frame, turned towards the camera; an unturned part is left exactly as it was).
 
     Args:
         rgb: (N, 3) float sRGB 0-255 warped colours of the pixels (``rows``, ``cols``) of ``opened``'s crop.
@@ -154,10 +163,20 @@ def relight_moved(
     # The pixel's ray: facing the camera in the opened pose decides the sign of both normals.
     ray = np.stack([cols + opened.crop.x0 - opened.K_full[0, 2], rows + opened.crop.y0 - opened.K_full[1, 2]], 1)
     ray = np.c_[ray / np.array([opened.K_full[0, 0], opened.K_full[1, 1]]), np.ones(len(rows))]
-    sign = np.where(np.sum(n_open * ray, axis=1) > 0, -1.0, 1.0)[:, None]
-    ratio = diffuse_irradiance(env, n_open * sign) / np.maximum(diffuse_irradiance(env, n_closed * sign), 1e-6)
-    linear = srgb_to_linear(np.clip(rgb, 0, 255)) * np.clip(ratio, 0.25, 4.0)
-    return linear_to_srgb(linear).astype(np.float32)
+    view = -ray / np.linalg.norm(ray, axis=1, keepdims=True)
+    sign = np.where(np.sum(n_open * view, axis=1) < 0, -1.0, 1.0)[:, None]
+
+    def diffuse_and_specular(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        spec = shade(n, view, 0.0, env, specular=PAINT_SPECULAR, roughness=PAINT_ROUGHNESS)
+        white = shade(n, view, 1.0, env, specular=PAINT_SPECULAR, roughness=PAINT_ROUGHNESS)
+        return white - spec, spec
+
+    d0, s0 = diffuse_and_specular(n_closed * sign)
+    d1, s1 = diffuse_and_specular(n_open * sign)
+    closed = srgb_to_linear(np.clip(rgb, 0, 255))
+    albedo = np.clip((closed - s0) / np.maximum(d0, 1e-4), 0.0, 1.0)
+    # What the model does not explain (clipped albedo, texture, shadows) is carried over unchanged.
+    return linear_to_srgb(closed + (albedo * d1 + s1) - (albedo * d0 + s0)).astype(np.float32)
 
 
 # ------------------------------------------------------------------------------------------- eqs. 3-4
