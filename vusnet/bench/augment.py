@@ -19,7 +19,11 @@ closed image as the do-nothing reference. Two sources (``fidelity_source``):
   ``models_dir``/``parts_dir``/``poses_dir`` (the real models) instead of its procedural ones.
   JSON: ``fidelity.<warp>.<envmap|no_envmap>.<psnr|ssim>`` (and ``.beats_unedited``: the fraction of pairs
   where the edit's PSNR beats the unedited image's), ``fidelity.unedited.<psnr|ssim>``, ``fidelity.count``
-  (pairs measured), ``fidelity.pairs``, ``fidelity.skipped_small_region``.
+  (pairs measured), ``fidelity.pairs``, ``fidelity.skipped_small_region``. By region
+  (``augment.edit.REGIONS``: what the edit wrote as the moved outer side, its reverse side, the revealed
+  opening, lamps; a pair counts for a region with at least ``MIN_REGION_PIXELS`` of it):
+  ``fidelity.<warp>.<envmap>.regions.<region>.{psnr,count}`` and ``.unedited_regions`` (the closed image
+  over the same pixels). ``relight=false`` turns off the outer side's relighting (``EditConfig.relight``).
 * ``real``: real models posed by real pose files, rendered by :func:`render_shaded` closed and opened
   (stand-in renders); region: the opened part where it is the nearest surface. JSON: ``fidelity_real.*``.
 * ``both``: the two, two tables.
@@ -29,7 +33,7 @@ Usage::
     vusnet-bench augment [repeat=3] [train_width=1333] [speed=true] [fidelity=false]
                          [fidelity_source=synthetic|real|both] [pairs=24] [fidelity_resolution=846x677]
                          [world_models=synthetic|real] [world=DIR] [models_dir=...] [parts_dir=DIR|auto]
-                         [poses_dir=...] [out=FILE]
+                         [poses_dir=...] [relight=true] [out=FILE]
 
 ``world=DIR``: an existing world built with ``paired=true`` (skips the build).
 """
