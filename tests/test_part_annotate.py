@@ -245,7 +245,7 @@ def test_cli_annotate_check_show(real_models, apollo_shared, tmp_path, capsys):
     saved = json.loads((tmp_path / "xiandai-suonata.json").read_text())
     assert saved["parts"]["door_bl"]["angle_range_deg"] == [0.0, 50.0]
     with pytest.raises(SystemExit) as e:
-        main(["check", f"models_dir={f}", f"parts_dir={tmp_path}"])
+        main(["check", f"models_dir={f}", f"parts_dir={tmp_path}", "timing=false"])
     assert e.value.code == 0
     assert "1/1 models pass" in capsys.readouterr().out
     with pytest.raises(SystemExit) as e:
