@@ -48,3 +48,39 @@ def test_commands_do_not_import_the_benchmarks():
             if module.startswith("vusnet.bench"):
                 bad.append(f"{path.relative_to(REPO)}:{line} imports {module}")
     assert not bad, "\n".join(bad)
+
+
+#: Import name -> distribution name, where they differ.
+DISTRIBUTIONS = {
+    "cv2": "opencv-python-headless",
+    "yaml": "PyYAML",
+    "hydra": "hydra-core",
+    "faster_coco_eval": "faster-coco-eval",
+    "onnxruntime": "onnxruntime",
+    "PIL": "pillow",
+}
+
+
+def test_every_imported_package_is_declared():
+    """Third-party imports of the three packages are dependencies or extras in pyproject.toml."""
+    import re
+    import sys
+    import tomllib
+
+    project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
+    requirements = list(project["dependencies"]) + [
+        r for extra in project["optional-dependencies"].values() for r in extra
+    ]
+    declared = {re.split(r"[<>=!~\[; ]", r, maxsplit=1)[0].lower().replace("_", "-") for r in requirements}
+    local = {"augment", "datamodules", "vusnet"}
+    missing = set()
+    for package in local:
+        for path in (REPO / package).rglob("*.py"):
+            for _, module in imported_top_packages(path):
+                top = module.split(".")[0]
+                if top in local or top in sys.stdlib_module_names:
+                    continue
+                dist = DISTRIBUTIONS.get(top, top).lower().replace("_", "-")
+                if dist not in declared:
+                    missing.add(f"{top} ({path.relative_to(REPO)})")
+    assert not missing, "imported but not declared in pyproject.toml: " + ", ".join(sorted(missing))
