@@ -12,7 +12,7 @@ defaults:
 augment:
   edit: {p_human: 0.9, max_humans: 2}
 data:
-  world: {num_images: 120, num_test_images: 30}
+  world: {num_images: 100, num_test_images: 30}
   val_world: {num_test_images: 12}
 trainer:
   max_epochs: 3

@@ -10,7 +10,9 @@ interactiveness logit (TIN) and a part logit per ``augment.vocab.MOVABLE_PARTS``
   box-relative vector in [0, 1] (:func:`pose_vector`) -> two 256-unit FC layers -> f_p;
 - vehicle stream: RoIAlign of the vehicle box -> two 3x3 convs (V_c); the VUS network's multi-task
   (mask) branch features of the box -> a 3x3 conv + global average; its predicted 12-item state vector;
-  concatenated -> FC -> f_v (256);
+  concatenated -> FC -> f_v (256). The branch features, state vector, part mask and keypoints are the
+  detector's outputs (no gradient flows back through its heads from the VHI losses; end to end, the
+  RoI features of both streams pass gradients to the backbone);
 - spatial stream: the HO-RCNN interaction pattern plus the vehicle's predicted dynamic-part mask warped the
   same way (:func:`interaction_pattern`, 3x64x64) -> conv 5x5x64 -> pool 3/2 -> conv 5x5x32 -> pool 3/2
   -> FC 256 (S_c) -> f_s.
@@ -273,9 +275,12 @@ class VHINet(nn.Module):
         grad = contextlib.nullcontext() if not self.freeze_detector else torch.no_grad()
         person_boxes = [b["person_boxes"] for b in boxes]
         vehicle_boxes = [b["vehicle_boxes"] for b in boxes]
-        with grad:
+        with grad:  # end to end, the VHI losses reach the backbone through the RoI features
             person_rois = self.roi_pool(features, person_boxes, image_sizes)
             vehicle_rois = self.roi_pool(features, vehicle_boxes, image_sizes)
+        # The detector's branch outputs are inputs of the VHI head, trained by their own losses only (a
+        # backward pass through the mask head for every paired vehicle would cost as much as L_mask's).
+        with torch.no_grad():
             branch = heads.mask_branch(features, vehicle_boxes, image_sizes)
             if self.use_pose and heads.has_keypoint():
                 keypoints = torch.cat(heads.keypoints_of(features, person_boxes, image_sizes)[0])
@@ -283,7 +288,7 @@ class VHINet(nn.Module):
                 keypoints = person_rois.new_zeros(len(person_rois), NUM_KEYPOINTS, 3)
         all_person = torch.cat(person_boxes)
         f_h = self.human_stream(person_rois)
-        f_p = self.pose_stream(pose_vector(keypoints, all_person).detach())
+        f_p = self.pose_stream(pose_vector(keypoints, all_person))
         f_v = [self.vehicle_stream(vehicle_rois)]
         if self.use_vehicle_branch:
             f_v += [self.branch_stream(branch["mask_features"]), branch["states"]]
