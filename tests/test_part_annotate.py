@@ -128,6 +128,31 @@ def test_frame_and_axles_when_the_rear_wheels_do_not_touch_the_ground(real_model
     assert set(ann.parts) == set(ref.parts)
 
 
+def _box(lo, hi) -> tuple[np.ndarray, np.ndarray]:
+    """A closed box mesh between two canonical corners: (8, 3) vertices, (12, 3) 0-based faces."""
+    v = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])], float)
+    f = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])  # fmt: skip
+    return v, f
+
+
+def test_frame_with_a_roof_box_and_a_spare_wheel(real_models):
+    """An SUV's roof box (wide, on the roof) and a spare wheel on its tailgate leave the frame as it was."""
+    m = next(mm for mm in real_models.values() if mm.name == "019-SUV")
+    frame = estimate_frame(m.vertices, m.faces)
+    c = frame.to_canonical(m.vertices)
+    top, rear, hw = c[:, 2].max(), c[:, 0].min(), np.abs(c[:, 1]).max()
+    roof_box = _box((-0.9, -1.02 * hw, top), (0.6, 1.02 * hw, top + 0.35))  # wider than the body
+    spare = _box((rear - 0.25, -0.35, 0.45), (rear, 0.35, 1.15))
+    v, f = c, m.faces
+    for bv, bf in (roof_box, spare):
+        f = np.concatenate([f, bf + len(v)])
+        v = np.concatenate([v, bv])
+    fr = estimate_frame(frame.to_model(v), f)
+    for k in ("front", "left", "up"):
+        assert np.allclose(getattr(fr, k), getattr(frame, k), atol=1e-6), k
+
+
 @pytest.mark.slow
 def test_cli_annotate_reports_a_failing_model_and_goes_on(apollo_shared, tmp_path, capsys):
     from vusnet.cli.parts import main

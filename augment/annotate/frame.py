@@ -6,8 +6,10 @@ that is recorded in :attr:`CarFrame.evidence`:
 * **length axis**: the model axis with the largest extent.
 * **lateral axis**: of the two others, the one across which the mesh is mirror symmetric (median distance
   of mirrored vertices to the nearest vertex).
-* **up sign**: a car stands on four tyres; its lowest slice (the tyre contact patches) spans nearly the
-  whole track width, its highest slice (the roof) is much narrower (tumblehome).
+* **up sign**: a car stands on four tyres near its ends: the slice at one end of the vertical axis that
+  leaves the middle third of the length empty is the tyres' (a roof, or a roof box, spans the middle).
+  Where neither slice does, the lowest slice (the tyre contact patches) spans nearly the whole track
+  width, the highest (the roof) is narrower (tumblehome).
 * **front sign**: front-engined cars carry a long bonnet ahead of a raked windshield and a short deck or
   none behind the rear window, so the greenhouse sits rearward: the distance from each end to where the
   centre-line height first reaches the upper greenhouse is larger at the front. The rake of each
@@ -26,6 +28,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from augment.annotate.mesh import sample_surface
+
+#: Share of an extreme slice's samples in the middle third of the length below which the slice is the
+#: tyres' (a car stands on wheels near its ends; its roof spans the middle).
+MAX_TYRE_MIDDLE = 0.05
 
 
 class FrameError(ValueError):
@@ -151,12 +157,27 @@ def estimate_frame(vertices: np.ndarray, faces: np.ndarray, seed: int = 0) -> Ca
     spread_high = float(np.percentile(high, 99) - np.percentile(high, 1)) if len(high) > 20 else 0.0
     evidence["lateral_spread_lowest_m"] = round(spread_low, 4)
     evidence["lateral_spread_highest_m"] = round(spread_high, 4)
-    if abs(spread_low - spread_high) < 0.05 * extent[lateral_axis]:
+    # Second cue: the tyres leave the middle third of the length empty, a roof (or a roof box) does not.
+    along = pts[:, length_axis] - centre[length_axis]
+    middle = np.abs(along) < extent[length_axis] / 6
+    mid_low = float(middle[h < lo[vertical_axis] + band].mean()) if len(low) > 20 else 0.0
+    mid_high = float(middle[h > hi[vertical_axis] - band].mean()) if len(high) > 20 else 0.0
+    evidence["middle_third_lowest"] = round(mid_low, 4)
+    evidence["middle_third_highest"] = round(mid_high, 4)
+    wheels_low = mid_low < MAX_TYRE_MIDDLE <= mid_high
+    wheels_high = mid_high < MAX_TYRE_MIDDLE <= mid_low
+    if wheels_low or wheels_high:
+        low_is_down = wheels_low
+        evidence["up_cue"] = "tyres: the lowest slice leaves the middle third of the length empty"
+    elif abs(spread_low - spread_high) >= 0.05 * extent[lateral_axis]:
+        low_is_down = spread_low > spread_high
+        evidence["up_cue"] = "lateral spread: tyres span the track, the roof is narrower"
+    else:
         raise FrameError(
-            f"cannot tell up from down: lateral spread of lowest {spread_low:.3f} m vs "
-            f"highest {spread_high:.3f} m slice"
+            f"cannot tell up from down: lateral spread of lowest {spread_low:.3f} m vs highest "
+            f"{spread_high:.3f} m slice, middle-third share {mid_low:.2f} vs {mid_high:.2f}"
         )
-    up = e[vertical_axis] * (1.0 if spread_low > spread_high else -1.0)
+    up = e[vertical_axis] * (1.0 if low_is_down else -1.0)
     # Provisional canonical coordinates with +F along +length axis, to measure the profile.
     f0 = e[length_axis]
     left0 = np.cross(up, f0)
