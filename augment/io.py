@@ -112,7 +112,7 @@ def atomic_open(
     exceeds the bytes written so far. Raises :class:`DiskFullError` on ENOSPC/EDQUOT; the target keeps its
     previous content on any failure. ``fsync=False`` keeps the temporary-file-and-rename (no reader ever
     sees a partial file) but leaves flushing to disk to the caller: for bulk writes into a folder that is
-    itself published as a whole after one ``os.sync()`` (the synthetic world build).
+    itself published as a whole after :func:`fsync_paths` (the synthetic world build).
     """
     if mode not in ("wb", "w"):
         raise ValueError(f"atomic_open: mode must be 'wb' or 'w', got {mode!r}")
@@ -144,6 +144,23 @@ def atomic_open(
         raise
     if fsync:
         _fsync_dir(path.parent)
+
+
+def fsync_paths(paths) -> None:
+    """fsync files written with ``fsync=False`` and their folders (each once): after this they are on
+    disk. Cheaper than fsyncing each file as it is written (the kernel has usually written them back by
+    then), and unlike ``os.sync()`` it does not wait for other processes' writes."""
+    folders = set()
+    for p in paths:
+        p = Path(p)
+        fd = os.open(p, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        folders.add(p.parent)
+    for folder in sorted(folders):
+        _fsync_dir(folder)
 
 
 def write_bytes(path: str | Path, data: bytes | bytearray | memoryview, fsync: bool = True) -> int:
@@ -287,6 +304,7 @@ __all__ = [
     "check_image_bytes",
     "encode_image",
     "free_bytes",
+    "fsync_paths",
     "read_image",
     "write_bytes",
     "write_image",

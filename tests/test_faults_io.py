@@ -157,3 +157,12 @@ def test_intact_images_decode_with_flags(tmp_path):
     data = write_jpeg(tmp_path / "b.jpg", img)
     (tmp_path / "b.jpg").write_bytes(data + b"\0\0")
     assert aio.read_image(tmp_path / "b.jpg").shape == img.shape
+
+
+def test_unsynced_writes_are_atomic_and_fsync_paths_flushes_them(tmp_path):
+    paths = [tmp_path / "a" / f"{k}.bin" for k in range(3)]
+    for k, p in enumerate(paths):
+        aio.write_bytes(p, bytes([k]) * 10, fsync=False)
+    aio.fsync_paths(paths)
+    assert [p.read_bytes() for p in paths] == [bytes([k]) * 10 for k in range(3)]
+    assert sorted(x.name for x in (tmp_path / "a").iterdir()) == ["0.bin", "1.bin", "2.bin"]

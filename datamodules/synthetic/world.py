@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from augment.camera import APOLLO_CAMERA_5, APOLLO_IMAGE_SIZE, model_to_camera, scale_intrinsics
-from augment.io import ImageReadError, atomic_open, write_bytes, write_json, write_text
+from augment.io import ImageReadError, atomic_open, fsync_paths, write_bytes, write_json, write_text
 from augment.io import read_image as strict_read_image
 from augment.masks import bbox_from_mask
 from augment.parts import PartAnnotation, load_parts, save_parts
@@ -514,6 +514,7 @@ def build_world(out_dir: str | Path, progress: bool = True, overwrite: bool = Fa
     jobs = _image_ids(s)
     W, H = s.resolution
     train_ids, test_images, annotations = [], [], []
+    unsynced: list[Path] = []
     try:
         from tqdm import tqdm
     except ImportError:  # tqdm is a declared dependency; degrade to no bar
@@ -525,10 +526,12 @@ def build_world(out_dir: str | Path, progress: bool = True, overwrite: bool = Fa
         if split == "train":
             write_bytes(out / "images" / f"{image_id}.jpg", r["jpg"], fsync=False)
             save_car_poses(r["cars"], out / "car_poses" / f"{image_id}.json", fsync=False)
+            unsynced.extend([out / "images" / f"{image_id}.jpg", out / "car_poses" / f"{image_id}.json"])
             train_ids.append(image_id)
         elif split == "test":
             write_bytes(out / "test/images" / f"{image_id}.jpg", r["jpg"], fsync=False)
             save_car_poses(r["cars"], out / "test/car_poses" / f"{image_id}.json", fsync=False)
+            unsynced.extend([out / "test/images" / f"{image_id}.jpg", out / "test/car_poses" / f"{image_id}.json"])
             img_id = len(test_images) + 1
             test_images.append({"id": img_id, "file_name": f"test/images/{image_id}.jpg", "width": W, "height": H})
             car_ids = {}
@@ -553,7 +556,9 @@ def build_world(out_dir: str | Path, progress: bool = True, overwrite: bool = Fa
             d.mkdir(parents=True, exist_ok=True)
             for key in ("closed", "opened", "instance_closed", "instance_opened", "part_mask"):
                 write_bytes(d / f"{key}.png", r[key], fsync=False)
+                unsynced.append(d / f"{key}.png")
             write_json(d / "opening.json", r["meta"], indent=1, fsync=False)
+            unsynced.append(d / "opening.json")
         if bar is not None:
             bar.update(1)
 
@@ -591,7 +596,7 @@ def build_world(out_dir: str | Path, progress: bool = True, overwrite: bool = Fa
     settings_doc = asdict(s)
     settings_doc.pop("workers")
     write_json(out / "world.json", {"format": WORLD_FORMAT_VERSION, "settings": settings_doc}, indent=1, default=list)
-    os.sync()  # the bulk files above were written without fsync: flush them before the world counts as whole
+    fsync_paths(unsynced)  # the bulk files were written without fsync: on disk before the world counts as whole
     (out / PARTIAL_MARKER).unlink()
     log.info(
         "synthetic world: %d train/val + %d test images in %.1f s -> %s",
