@@ -215,12 +215,14 @@ def _check_keypoints(kp, height: int | None, width: int | None) -> str | None:
     if not isinstance(kp, list) or len(kp) != 3 * NUM_KEYPOINTS:
         got = len(kp) if isinstance(kp, list) else repr(kp)
         return f"must be {NUM_KEYPOINTS}x3 = {3 * NUM_KEYPOINTS} numbers, got {got}"
-    reason = _check_coords([v for k, v in enumerate(kp) if k % 3 != 2], height, width, "keypoints")
+    reason = _check_coords([v for k, v in enumerate(kp) if k % 3 != 2], None, None, "keypoints")
     if reason:
         return reason
     if not all(v in (0, 1, 2) for v in kp[2::3]):
         return f"visibility flags must be 0, 1 or 2, got {kp[2::3]!r}"
-    return None
+    # Only labelled keypoints (visibility > 0) are pixel positions; unlabelled ones may hold anything finite.
+    labelled = [c for k in range(NUM_KEYPOINTS) if kp[3 * k + 2] > 0 for c in kp[3 * k : 3 * k + 2]]
+    return _check_coords(labelled, height, width, "labelled keypoints")
 
 
 def _check_interaction(inter) -> str | None:

@@ -82,6 +82,8 @@ NAN_POLYGON = [[10.0, 5.0, float("nan"), 5.0, 40.0, 25.0, 10.0, 25.0]]
         ("bbox", [1, 2, 3], "[x, y, width, height]"),
         ("keypoints", [1.0] * 48, "17x3 = 51"),
         ("keypoints", [1.0, 1.0, 7] * 17, "visibility flags"),
+        ("keypoints", [1.0, 1.0, 2] * 16 + [5e6, 1.0, 2], "labelled keypoints has coordinates"),
+        ("keypoints", [1.0, 1.0, 2] * 16 + [float("nan"), 1.0, 0], "non-finite value (nan)"),
         ("category_id", 9, "not one of the file's categories"),
         ("category_id", "1", "must be an integer"),
         ("states", [0, 1, 2] + [0] * 9, "0/1"),
@@ -98,6 +100,13 @@ def test_evaluation_refuses_bad_annotation_naming_file_id_and_field(tmp_path, fi
     msg = str(ei.value)
     assert msg.startswith(f"{path}: annotation 11 field '{field}'"), msg
     assert reason in msg
+
+
+def test_unlabelled_keypoints_may_lie_anywhere_finite(tmp_path):
+    doc = _coco(tmp_path)
+    doc["annotations"][1]["keypoints"] = [10.0, 10.0, 2] * 16 + [-9e5, 3e6, 0]  # behind the camera, unlabelled
+    ds = VUSCocoDataset(_write(tmp_path, doc), strict=True)
+    assert ds[0].instances[1].keypoints.shape == (17, 3)
 
 
 def test_missing_required_field_and_unknown_image(tmp_path):
