@@ -189,3 +189,19 @@ def test_disk_budget_keeps_the_newest_epochs_and_a_weights_only_best(tmp_path):
     assert sizes["best.ckpt"] < sizes["epoch003.ckpt"]
     assert full["epoch"] == 3
     assert newest_resumable(ckpt_dir)[0] in (ckpt_dir / "last.ckpt", ckpt_dir / "epoch003.ckpt")
+
+
+def test_status_json_on_a_full_disk_keeps_the_previous_status(tmp_path):
+    from vusnet.cli.train import write_status
+
+    with small_disk(tmp_path, "256k") as disk:
+        write_status(disk, "running", pid=1)
+        fill(disk, leave=0)
+        with pytest.raises(DiskFullError, match=r"status\.json: no space left on device"):
+            write_status(disk, "completed", traceback="x" * 300_000)
+        assert json.loads((disk / "status.json").read_text())["status"] == "running"
+    cut = tmp_path / "run"
+    cut.mkdir()
+    (cut / "status.json").write_text('{"status": "running", "pid": 1' + " " * 4000)  # cut at 4096 bytes
+    write_status(cut, "interrupted")
+    assert json.loads((cut / "status.json").read_text())["status"] == "interrupted"
