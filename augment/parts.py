@@ -146,9 +146,15 @@ def parse_parts(data: dict, source: str = "<dict>", num_faces: int | None = None
         if p.get("kind", kind) != kind:
             raise PartAnnotationError(f"{where}.kind: must be {kind!r}, got {p.get('kind')!r}")
         try:
-            faces = np.asarray(p.get("faces"), dtype=np.int64).reshape(-1)
+            raw = np.asarray(p.get("faces")).reshape(-1)
+            faces = raw.astype(np.int64)
         except (TypeError, ValueError):
             raise PartAnnotationError(f"{where}.faces: expected a list of integers") from None
+        if raw.dtype.kind not in "iu" and raw.size:  # a face index 1.5 must not become face 1
+            as_float = raw.astype(np.float64)
+            bad = np.flatnonzero(~(np.isfinite(as_float) & (as_float == np.round(as_float))))
+            if bad.size:
+                raise PartAnnotationError(f"{where}.faces: expected integer face indices, got {as_float[bad[0]]}")
         if faces.size == 0:
             raise PartAnnotationError(f"{where}.faces: empty (omit the part instead)")
         if faces.min() < 0 or (num_faces is not None and faces.max() >= num_faces):

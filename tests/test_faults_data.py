@@ -286,3 +286,18 @@ def test_every_dataset_image_goes_through_the_strict_reader(tmp_path):
     tree = ApolloCar3DTree(root, split="all")
     with pytest.raises(ApolloDataError, match=rf"{mask}: unreadable image \(truncated JPEG.*\(ignore mask\)"):
         tree.load_ignore_mask(tree.samples[0])
+
+
+def test_part_annotation_fractional_face_index_refused():
+    from augment.parts import PartAnnotationError, parse_parts
+
+    doc = {
+        "format": "vusnet-parts/1",
+        "model": "m",
+        "frame": {"front": [0, 0, 1], "left": [1, 0, 0], "up": [0, -1, 0]},
+        "parts": {"headlight_left": {"kind": "semantic", "faces": [1, 2.0, 3]}},
+    }
+    assert parse_parts(doc, "m.json").parts["headlight_left"].faces.tolist() == [1, 2, 3]
+    doc["parts"]["headlight_left"]["faces"] = [1, 2, 1.5]
+    with pytest.raises(PartAnnotationError, match=r"m\.json: parts\.headlight_left\.faces: .*integer.*got 1\.5"):
+        parse_parts(doc, "m.json")
