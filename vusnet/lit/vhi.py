@@ -23,8 +23,8 @@ from vusnet.models.vhi import VHINet, describe_pairs
 from vusnet.models.vhi_pairs import gt_pairs
 from vusnet.visualize import draw_vhi_prediction
 
-#: Prefixes of the two VHI settings: pairs of detected boxes, pairs of GT boxes.
-PAIR_SETTINGS = {"vhi": "vhi", "vhi_gt": "vhi_gt"}
+#: The two VHI settings (prediction key = metric prefix): pairs of detected boxes, pairs of GT boxes.
+PAIR_SETTINGS = ("vhi", "vhi_gt")
 
 
 def _cpu(x):
@@ -68,8 +68,7 @@ class VHILitModule(VUSLitModule):
         self.evaluators = {}
         for stage in ("val", "test"):
             self.evaluators[stage] = {
-                name: VHIEvaluator(prefix=prefix, **self.hparams.vhi_evaluator)
-                for name, prefix in PAIR_SETTINGS.items()
+                name: VHIEvaluator(prefix=name, **self.hparams.vhi_evaluator) for name in PAIR_SETTINGS
             }
             self.evaluators[stage]["person"] = PersonEvaluator()
         #: Detected pairs of the last test run: ``{image_id, person_box, vehicle_box, interaction, part, score}``.
