@@ -53,7 +53,7 @@ def test_frame_is_not_assumed(real_models):
         assert np.allclose(P @ getattr(fr0, k), getattr(fr1, k)), k
 
 
-#: Fraction of the shared models that pass every check (38 of 42 when this was written): a regression
+#: Fraction of the shared models that pass every check (40 of 42 when this was written): a regression
 #: floor with room for a borderline model, below the 95% target.
 PASS_FLOOR = 0.85
 #: Checks that hold on every model; ``symmetric`` (and ``mirror``) fail on the few coarsest ones.

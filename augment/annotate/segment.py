@@ -39,6 +39,8 @@ from augment.parts import Part, PartAnnotation
 
 #: Door run (front door's front edge to rear door's rear edge, metres) below which a car has one door a side.
 MIN_FOUR_DOOR_RUN = 1.45
+#: A door face's vertices lie within this distance (metres) of its door's run along the length.
+DOOR_FACE_MARGIN = 0.3
 #: Front door length as a fraction of the door run (B-pillar placement).
 FRONT_DOOR_FRACTION = 0.53
 #: Surface samples used for frame, landmarks and hull (fixed for determinism).
@@ -576,13 +578,19 @@ def part_regions(mv: MeshView, car_type: str = "") -> Regions:
     # Every vertex out on the same side: big triangles reaching into the cabin are not door panels.
     vl = mv.vertices[mv.faces, 1]
     on_side = (vl.min(1) > 0.6 * hw) | (vl.max(1) < -0.6 * hw)
-    side = ext & on_side & (np.abs(nL) > 0.5) & area_majority(mv, door_box)
+    # Every vertex within the door run too: a sliver triangle of a coarse mesh that reaches far past the
+    # door (a trim line along the whole side) would swing out as a spike when the door opens.
+    vf = mv.vertices[mv.faces, 0]
+    within = (vf.max(1) < door_front + DOOR_FACE_MARGIN) & (vf.min(1) > door_rear - DOOR_FACE_MARGIN)
+    side = ext & on_side & within & (np.abs(nL) > 0.5) & area_majority(mv, door_box)
     run = door_front - door_rear
     out.four_doors = run >= MIN_FOUR_DOOR_RUN
     if out.four_doors:
         b = door_rear + (1.0 - FRONT_DOOR_FRACTION) * run
         ahead = area_majority(mv, lambda P: P[:, 0] > b)
-        front, back = side & ahead, side & ~ahead
+        # ... and on its own side of the B-pillar.
+        front = side & ahead & (vf.min(1) > b - DOOR_FACE_MARGIN)
+        back = side & ~ahead & (vf.max(1) < b + DOOR_FACE_MARGIN)
         out.masks["door_bl"], out.masks["door_br"] = back & left, back & right
     else:
         front = side
