@@ -19,7 +19,7 @@ from augment.annotate.segment import annotate_mesh
 from augment.parts import PartAnnotation
 
 #: Changes whenever the annotator's output changes; caches of automatic annotations key on it.
-ANNOTATOR_VERSION = 2
+ANNOTATOR_VERSION = 3
 
 
 @dataclass
