@@ -55,7 +55,7 @@ def test_frame_is_not_assumed(real_models):
 
 #: Fraction of the shared models that pass every check (40 of 42 when this was written): a regression
 #: floor with room for a borderline model, below the 95% target.
-PASS_FLOOR = 0.85
+PASS_FLOOR = 0.9
 #: Checks that hold on every model; ``symmetric`` (and ``mirror``) fail on the few coarsest ones.
 ALWAYS = ("present", "disjoint", "hinge_on_boundary", "opens_outward", "lights", "confined")
 
