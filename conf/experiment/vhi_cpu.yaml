@@ -14,6 +14,8 @@ augment:
 data:
   world: {num_images: 100, num_test_images: 30}
   val_world: {num_test_images: 12}
+model:
+  warmup_iters: 20              # vus_cpu's 100 would cover most of the ~135 steps of this run
 trainer:
   max_epochs: 3
 optimized_metric: val/vhi_gt_det_map
