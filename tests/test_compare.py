@@ -31,10 +31,10 @@ def test_compare_table_missing_and_failed(tmp_path, capsys):
     _run(sweep / "2", "c", None)
     text = compare([str(sweep), "--table", "ablation"])
     lines = text.splitlines()
-    assert lines[0].endswith("| State Desc. | State all-closed | State F1 |")
-    assert lines[2] == "| a | 0.500 | 0.250 | missing | 0.900 | 0.875 | missing |"
-    assert lines[3] == "| b | 0.750 | missing | missing | missing | missing | missing |"
-    assert lines[4] == "| c | failed | failed | failed | failed | failed | failed |"
+    assert lines[0].endswith("| State Desc. | State all-closed | State F1 | VHI Detection | VHI Semantics |")
+    assert lines[2] == "| a | 0.500 | 0.250 | missing | 0.900 | 0.875 | missing | missing | missing |"
+    assert lines[3] == "| b | 0.750 | missing | missing | missing | missing | missing | missing | missing |"
+    assert lines[4] == "| c | failed | failed | failed | failed | failed | failed | failed | failed |"
     out = capsys.readouterr().out
     assert "model.backbones: a=a | b=b | c=c" in out
     assert "data.train.source.max_images" in out
@@ -43,6 +43,17 @@ def test_compare_table_missing_and_failed(tmp_path, capsys):
     assert (sweep / "compare.png").stat().st_size > 1000
     size = compare([str(sweep), "--table", "size"])
     assert "| a | 50 | 0.500" in size
+
+
+def test_compare_vhi_table_as_the_paper_prints_it(tmp_path):
+    """The VHI comparison: tasks as rows, the Faster-RCNN baseline before ours, from paper.table vhi."""
+    sweep = tmp_path / "sweep"
+    _paper_run(sweep / "0", "vhi_cpu", "vhi", "Ours", {"test/vhi_det_map": 0.678, "test/vhi_desc_map": 0.562})
+    _paper_run(sweep / "1", "vhi_faster_rcnn", "vhi", "Faster-RCNN", {"test/vhi_det_map": 0.634})
+    lines = compare([str(sweep)]).splitlines()
+    assert lines[0] == "| Tasks | Faster-RCNN | Ours |"
+    assert "| VHI Detection (mAP) | 0.634 | 0.678 |" in lines
+    assert "| VHI Description (mAP) | missing | 0.562 |" in lines
 
 
 def _paper_run(d, exp, table, row, metrics, status=None):

@@ -11,11 +11,12 @@ file and the reason are listed); the other runs print as usual.
 
 Tables (``--table``; ``auto`` takes the one the runs' experiments name in ``paper.table``):
 ``comparison`` (methods x max-IoU 2D detection / instance segmentation, the baseline comparison),
-``ablation`` (methods x detection, instance, part mAP, state match: the data-pipeline ablation; every
-table with the state match also shows what the all-closed predictor scores and the state F1),
-``structure`` and ``envmap`` (tasks x runs, as the paper prints the network-structure and
-environment-map tables), ``size`` (runs with their number of training images; the plot is metric against
-size). Rows are named by each experiment's ``paper.row`` (e.g. "Mask-RCNN + Our Data"), else by the
+``ablation`` (methods x detection, instance, part mAP, state match, VHI detection and semantics mAP:
+the data-pipeline ablation; every table with the state match also shows what the all-closed predictor
+scores and the state F1), ``structure``, ``envmap`` and ``vhi`` (tasks x runs, as the paper prints the
+network-structure, environment-map and VHI comparison tables; ``vhi`` adds the ground-truth-box and
+person figures), ``size`` (runs with their number of training images; the plot is metric against size).
+Rows are named by each experiment's ``paper.row`` (e.g. "Mask-RCNN + Our Data"), else by the
 experiment or the overrides.
 
 Runs that differ only by seed (same overrides and configuration but ``seed``) share one row: each cell
@@ -45,9 +46,20 @@ _MAP_COLUMNS = [
     ("State all-closed", "test/state_match_all_closed"),
     ("State F1", "test/state_f1"),
 ]
+#: The VHI parsing columns: detection mAP and description ("semantics") mAP on detected boxes.
+_VHI_COLUMNS = [("VHI Detection", "test/vhi_det_map"), ("VHI Semantics", "test/vhi_desc_map")]
 TABLES = {
     "comparison": [("2D Det. (IoU)", "test/bbox_max_iou"), ("Ins. Seg. (IoU)", "test/segm_max_iou")],
-    "ablation": _MAP_COLUMNS,
+    "ablation": _MAP_COLUMNS + _VHI_COLUMNS,
+    "vhi": [
+        ("VHI Detection (mAP)", "test/vhi_det_map"),
+        ("VHI Description (mAP)", "test/vhi_desc_map"),
+        ("VHI Description (match)", "test/vhi_desc_match"),
+        ("VHI Detection, GT boxes (mAP)", "test/vhi_gt_det_map"),
+        ("VHI Description, GT boxes (mAP)", "test/vhi_gt_desc_map"),
+        ("Person (box mAP)", "test/person_bbox_map"),
+        ("Person (keypoint mAP)", "test/kp_map"),
+    ],
     "structure": [
         ("Detection (mAP)", "test/bbox_map"),
         ("Ins. Seg. (mAP)", "test/segm_map"),
@@ -67,13 +79,14 @@ TABLES = {
     "size": _MAP_COLUMNS,
 }
 #: Tables the paper prints with tasks as rows and runs as columns.
-TRANSPOSED = {"structure", "envmap"}
+TRANSPOSED = {"structure", "envmap", "vhi"}
 #: The first header cell of each table.
 FIRST_HEADER = {
     "comparison": "Methods",
     "ablation": "Fine-Grained Vehicle Perception",
     "structure": "Tasks",
     "envmap": "Tasks",
+    "vhi": "Tasks",
     "size": "Training data",
 }
 #: ``paper.row`` order within each table (the paper's row order).
@@ -88,7 +101,13 @@ ROW_ORDER = {
         "Our Network + Rendering Data",
         "Our Network + Our Data",
     ],
-    "ablation": ["VUS Data", "VUS Data + VUS Network", "VUS Data + VHI Data + VUS Network"],
+    "ablation": [
+        "VUS Data",
+        "VUS Data + VUS Network",
+        "VUS Data + VHI Data + VUS Network",
+        "VUS Data + VHI Data + VUS Network + VHI Network",
+    ],
+    "vhi": ["Faster-RCNN", "Ours"],
     "structure": ["S. B. Retrained", "S. B. Frozen", "T. B. Frozen"],
     "envmap": ["w/o Env. Map", "with Env. Map"],
 }
