@@ -152,24 +152,27 @@ def relight_moved(
     """
     data = model_data(car)
     R, _ = pose_to_rt(car.pose)
-    fid = opened.raster.face_id[rows, cols]
-    n_closed = data.face_normals[fid] @ R.T
+    # Normals are per face, so the model is evaluated once per face (at its pixels' mean view direction).
+    faces, pixel_face = np.unique(opened.raster.face_id[rows, cols], return_inverse=True)
+    ray = np.stack([cols + opened.crop.x0 - opened.K_full[0, 2], rows + opened.crop.y0 - opened.K_full[1, 2]], 1)
+    ray = np.c_[ray / np.array([opened.K_full[0, 0], opened.K_full[1, 1]]), np.ones(len(rows))]
+    view = np.zeros((len(faces), 3))
+    np.add.at(view, pixel_face, -ray / np.linalg.norm(ray, axis=1, keepdims=True))
+    view /= np.maximum(np.linalg.norm(view, axis=1, keepdims=True), 1e-12)
+    n_closed = data.face_normals[faces] @ R.T
     n_open = n_closed.copy()
-    part = opened.face_part[rows, cols]
+    part = data.face_part[faces]
     for m in opened.motions:
         sel = part == PART_INDEX[m.part]
         R_o, _ = part_rotation(car, m)
-        n_open[sel] = data.face_normals[fid[sel]] @ R_o.T @ R.T
-    # The pixel's ray: facing the camera in the opened pose decides the sign of both normals.
-    ray = np.stack([cols + opened.crop.x0 - opened.K_full[0, 2], rows + opened.crop.y0 - opened.K_full[1, 2]], 1)
-    ray = np.c_[ray / np.array([opened.K_full[0, 0], opened.K_full[1, 1]]), np.ones(len(rows))]
-    view = -ray / np.linalg.norm(ray, axis=1, keepdims=True)
+        n_open[sel] = data.face_normals[faces[sel]] @ R_o.T @ R.T
+    # Facing the camera in the opened pose decides the sign of both normals.
     sign = np.where(np.sum(n_open * view, axis=1) < 0, -1.0, 1.0)[:, None]
 
     def diffuse_and_specular(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         spec = shade(n, view, 0.0, env, specular=PAINT_SPECULAR, roughness=PAINT_ROUGHNESS)
         white = shade(n, view, 1.0, env, specular=PAINT_SPECULAR, roughness=PAINT_ROUGHNESS)
-        return white - spec, spec
+        return (white - spec)[pixel_face], spec[pixel_face]
 
     d0, s0 = diffuse_and_specular(n_closed * sign)
     d1, s1 = diffuse_and_specular(n_open * sign)
