@@ -138,9 +138,10 @@ def test_training_skips_and_counts_bad_annotations_keeping_the_rest(tmp_path):
 def test_cut_rle_string_would_decode_to_another_mask_but_is_refused(tmp_path):
     rle = encode_mask(_mask())
     cut = {"size": [H, W], "counts": rle["counts"][: len(rle["counts"]) // 2]}
-    # what pycocotools alone would do: a different mask, silently
-    wrong = mask_utils.decode({"size": [H, W], "counts": cut["counts"].encode()})
-    assert wrong.astype(bool).sum() != _mask().sum()
+    # pycocotools alone decodes it without a word: the runs it was given stop short of H x W, and the
+    # pixels past them are whatever its output buffer held (not a reproducible mask to compare with).
+    assert sum(rle_string_counts(cut["counts"])) < H * W
+    mask_utils.decode({"size": [H, W], "counts": cut["counts"].encode()})  # no error raised
     assert "RLE" in check_segmentation(cut, H, W)
 
 
