@@ -11,6 +11,9 @@ seed: 0
 ckpt_path: ???
 # Evaluate the val split instead of test with split=val.
 split: test
+# A checkpoint of a vusnet-train run is evaluated on that run's data config (RUN/.hydra/config.yaml) with the
+# command line's data.* overrides; data=NAME or data_from_run=false composes conf/data/NAME.yaml instead.
+data_from_run: true
 trainer:
   logger: false
 hydra:

@@ -9,6 +9,8 @@ ckpt_path: ???
 input: ???
 output: ${paths.output_root}/predictions
 score_thresh: 0.5
+# A VHI checkpoint: (person, vehicle) pairs whose top score is >= pair_thresh are drawn and listed (`vhi`).
+pair_thresh: 0.3
 device: cpu
 # Resize inputs to this (width, height) before inference; null keeps them (the model resizes again).
 image_size: null

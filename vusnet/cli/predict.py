@@ -14,6 +14,15 @@ A full disk stops the run with a message naming the file, the bytes needed and f
 ``input=VIDEO.mp4`` (or a folder of frames with ``video=true``) writes ``<output>/<name>.mp4``, the
 overlays as a video (the input's frame rate; ``fps`` for a folder), and ``<output>/<name>/frame_NNNNNN.json``
 per frame (the same fields, with the frame index and time).
+
+Any vusnet checkpoint is read as the LightningModule class that wrote it (:func:`vusnet.lit.lit_class_of`).
+A VHI checkpoint (``model=vhi``) draws people with their skeleton and a link per detected (person, vehicle)
+pair whose top score is >= ``pair_thresh``, captioned with its interaction and part
+(:func:`vusnet.visualize.draw_vhi_prediction`), and its JSON gets ``vhi``: the pairs >= ``pair_thresh``,
+best first, as in ``vusnet-eval``'s ``vhi_predictions.json`` (:func:`vusnet.models.vhi.describe_pairs`):
+``{person_box, vehicle_box, interaction, part, score, person, vehicle, text}``, boxes ``[x0, y0, x1, y1]``
+pixels of the (resized) input, ``person``/``vehicle`` the indices of the paired boxes among the network's
+detections (the numbers in ``text``, e.g. "person 2 get_out door_fl of vehicle 5").
 """
 
 from __future__ import annotations
@@ -64,6 +73,62 @@ def output_paths(images: list[Path], input_path: Path, out_dir: Path) -> list[tu
     if clash:
         raise SystemExit(f"output={out_dir}: would overwrite the input image {clash[0]}; choose another folder")
     return pairs
+
+
+def load_predictor(cfg: DictConfig):
+    """The checkpoint ``cfg.ckpt_path`` as the LightningModule class that wrote it, in eval mode on
+    ``cfg.device``."""
+    from vusnet.checkpoints import load_module
+    from vusnet.lit import lit_class_of
+
+    ckpt = Path(cfg.ckpt_path)
+    return load_module(lit_class_of(ckpt), ckpt, map_location=cfg.device).eval().to(cfg.device)
+
+
+def _cpu(x):
+    """Tensors of a prediction (nested dicts: a VHI network's ``vhi`` pairs) on the CPU."""
+    if isinstance(x, dict):
+        return {k: _cpu(v) for k, v in x.items()}
+    return x.detach().cpu() if hasattr(x, "detach") else x
+
+
+def infer(model, tensor, device: str) -> dict:
+    """The network's prediction for one (3, H, W) float image in [0, 1], on the CPU."""
+    import torch
+
+    with torch.no_grad():
+        return _cpu(model([tensor.to(device)])[0])
+
+
+def draw(tensor, pred: dict, score_thresh: float, pair_thresh: float):
+    """The overlay of one prediction: a VHI network's (with ``vhi`` pairs) or the VUS network's."""
+    from vusnet.visualize import draw_prediction, draw_vhi_prediction
+
+    if "vhi" in pred:
+        return draw_vhi_prediction(tensor, pred, score_thresh, pair_thresh)
+    return draw_prediction(tensor, pred, score_thresh)
+
+
+def vhi_json(pred: dict, pair_thresh: float) -> list[dict]:
+    """The described pairs of one VHI prediction whose top score is >= ``pair_thresh``, best first."""
+    from augment.vocab import INTERACTION_LABELS, MOVABLE_PARTS
+    from vusnet.models.vhi import describe_pairs
+
+    out = describe_pairs(pred["vhi"], pair_thresh, INTERACTION_LABELS, MOVABLE_PARTS)
+    for d in out:  # the precision of the instances' boxes and scores
+        d["person_box"] = [round(v, 2) for v in d["person_box"]]
+        d["vehicle_box"] = [round(v, 2) for v in d["vehicle_box"]]
+        d["score"] = round(d["score"], 4)
+    return out
+
+
+def prediction_doc(pred: dict, score_thresh: float, pair_thresh: float, **head) -> dict:
+    """The JSON document of one image or frame: ``head`` fields, ``instances`` and, for a VHI
+    prediction, ``vhi``."""
+    doc = {**head, "instances": prediction_json(pred, score_thresh)}
+    if "vhi" in pred:
+        doc["vhi"] = vhi_json(pred, pair_thresh)
+    return doc
 
 
 def prediction_json(pred: dict, score_thresh: float) -> list[dict]:
@@ -151,14 +216,15 @@ class VideoSink:
             self.tmp.unlink(missing_ok=True)
 
 
-def annotate_video(frames, infer, video_path: Path, json_dir: Path, fps: float, score_thresh: float, image_size=None):
-    """Run ``infer`` (a (3, H, W) float tensor in [0, 1] -> the network's prediction dict) on every frame;
-    write the overlays as one video at ``fps`` and ``json_dir/frame_NNNNNN.json`` per frame. Returns
-    ``(video path, number of frames)``."""
+def annotate_video(
+    frames, infer, video_path: Path, json_dir: Path, fps: float, score_thresh: float, image_size=None, pair_thresh=0.3
+):
+    """Run ``infer`` (a (3, H, W) float tensor in [0, 1] -> the network's prediction dict on the CPU) on
+    every frame; write the overlays as one video at ``fps`` and ``json_dir/frame_NNNNNN.json`` per frame
+    (with ``vhi`` pairs >= ``pair_thresh`` for a VHI network). Returns ``(video path, number of frames)``."""
     import torch
 
     from augment.io import write_json
-    from vusnet.visualize import draw_prediction
 
     sink = VideoSink(video_path, fps)
     try:
@@ -167,15 +233,17 @@ def annotate_video(frames, infer, video_path: Path, json_dir: Path, fps: float, 
                 image = cv2.resize(image, tuple(int(v) for v in image_size), interpolation=cv2.INTER_AREA)
             tensor = torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1))).float().div_(255.0)
             with torch.no_grad():
-                pred = {k: v.cpu() for k, v in infer(tensor).items()}
-            sink.write(draw_prediction(tensor, pred, score_thresh))
-            doc = {
-                "frame": index,
-                "time_s": index / fps if fps > 0 else None,
-                "width": image.shape[1],
-                "height": image.shape[0],
-                "instances": prediction_json(pred, score_thresh),
-            }
+                pred = _cpu(infer(tensor))
+            sink.write(draw(tensor, pred, score_thresh, pair_thresh))
+            doc = prediction_doc(
+                pred,
+                score_thresh,
+                pair_thresh,
+                frame=index,
+                time_s=index / fps if fps > 0 else None,
+                width=image.shape[1],
+                height=image.shape[0],
+            )
             write_json(json_dir / f"frame_{index:06d}.json", doc)
     except BaseException:
         sink.abort()
@@ -189,8 +257,6 @@ def predict_video(cfg: DictConfig, input_path: Path, out_dir: Path) -> Path:
     frame_NNNNNN.json`` per frame. ``fps`` sets the frame rate of a folder's video (and of a file that
     has none)."""
     from datamodules.apollocar3d import ApolloDataError, read_image
-    from vusnet.checkpoints import load_module
-    from vusnet.lit import VUSLitModule
 
     fps = float(cfg.get("fps", 10.0))
     if not fps > 0:
@@ -215,15 +281,16 @@ def predict_video(cfg: DictConfig, input_path: Path, out_dir: Path) -> Path:
     video_path = out_dir / f"{input_path.stem}.mp4"
     if video_path.resolve() == input_path.resolve():
         raise SystemExit(f"output={out_dir}: would overwrite the input video {input_path}; choose another folder")
-    model = load_module(VUSLitModule, Path(cfg.ckpt_path), map_location=cfg.device).eval().to(cfg.device)
+    model = load_predictor(cfg)
     written, n = annotate_video(
         frame_iter,
-        lambda t: model([t.to(cfg.device)])[0],
+        lambda t: infer(model, t, cfg.device),
         video_path,
         out_dir / input_path.stem,
         fps,
         cfg.score_thresh,
         cfg.image_size,
+        _pair_thresh(cfg),
     )
     print(f"wrote {written} ({n} frames at {fps:g} fps) and {n} JSON files to {out_dir / input_path.stem}")
     if bad:
@@ -243,18 +310,16 @@ def predict(cfg: DictConfig) -> list[Path]:
 
     from augment.io import DiskFullError, write_image, write_json
     from datamodules.apollocar3d import ApolloDataError, read_image
-    from vusnet.checkpoints import load_module
-    from vusnet.config_checks import PREDICT_CHECKS, check_config
-    from vusnet.lit import VUSLitModule
-    from vusnet.visualize import draw_prediction
+    from vusnet.config_checks import PREDICT_CHECKS, check_config, probability
 
-    check_config(cfg, PREDICT_CHECKS)
+    check_config(cfg, [*PREDICT_CHECKS, ("pair_thresh", probability)])
     input_path, out_dir = Path(cfg.input), Path(cfg.output)
     if is_video(input_path) or (input_path.is_dir() and cfg.get("video", False)):
         return [predict_video(cfg, input_path, out_dir)]
     images = list_images(input_path)
     targets = output_paths(images, input_path, out_dir)
-    model = load_module(VUSLitModule, Path(cfg.ckpt_path), map_location=cfg.device).eval().to(cfg.device)
+    model = load_predictor(cfg)
+    pair_thresh = _pair_thresh(cfg)
     overlays, jsons, bad = [], [], []
     for path, (overlay_path, json_path) in zip(images, targets, strict=True):
         try:
@@ -266,27 +331,29 @@ def predict(cfg: DictConfig) -> list[Path]:
         if cfg.image_size:
             image = cv2.resize(image, tuple(int(v) for v in cfg.image_size), interpolation=cv2.INTER_AREA)
         tensor = torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1))).float().div_(255.0)
-        with torch.no_grad():
-            pred = {k: v.cpu() for k, v in model([tensor.to(cfg.device)])[0].items()}
-        doc = {
-            "image": str(path),
-            "width": image.shape[1],
-            "height": image.shape[0],
-            "instances": prediction_json(pred, cfg.score_thresh),
-        }
+        pred = infer(model, tensor, cfg.device)
+        doc = prediction_doc(
+            pred, cfg.score_thresh, pair_thresh, image=str(path), width=image.shape[1], height=image.shape[0]
+        )
         try:
-            write_image(overlay_path, draw_prediction(tensor, pred, cfg.score_thresh))
+            write_image(overlay_path, draw(tensor, pred, cfg.score_thresh, pair_thresh))
             overlays.append(overlay_path)
             write_json(json_path, doc)
             jsons.append(json_path)
         except DiskFullError as e:
             _summary(overlays, jsons, bad, out_dir)
             raise SystemExit(f"stopped: {e}") from None
-        print(f"{path.name}: {len(doc['instances'])} instances >= {cfg.score_thresh}")
+        pairs = f", {len(doc['vhi'])} VHI pairs >= {pair_thresh}" if "vhi" in doc else ""
+        print(f"{path.name}: {len(doc['instances'])} instances >= {cfg.score_thresh}{pairs}")
     _summary(overlays, jsons, bad, out_dir)
     if bad:
         raise SystemExit(1)
     return overlays
+
+
+def _pair_thresh(cfg: DictConfig) -> float:
+    """``pair_thresh`` (VHI pairs drawn and listed; 0.3 where the config has none)."""
+    return float(cfg.get("pair_thresh", 0.3))
 
 
 def _summary(overlays: list[Path], jsons: list[Path], bad: list[str], out_dir: Path) -> None:
