@@ -287,24 +287,21 @@ class AugmentedDataset(torch.utils.data.Dataset):
                 )
             )
         # VHI people (EditConfig.p_human): category person with COCO keypoints and the interaction,
-        # naming its car by position in the sample (write_vus_coco turns it into an annotation id).
-        # keep_categories drops them from the detection targets unless asked for.
+        # naming its car by position in the sample (write_vus_coco turns it into an annotation id);
+        # bystanders (EditConfig.p_bystander) have no interaction record. keep_categories drops people
+        # from the detection targets unless asked for.
         for person in result.people:
-            if person.area == 0 or person.car_index not in position:  # nothing seen of it, or of its car
-                continue
+            if person.area == 0 or not (person.bystander or person.car_index in position):
+                continue  # nothing seen of it, or of the car it interacts with
+            extra = {}
+            if not person.bystander:
+                extra["interaction"] = {
+                    "vehicle_index": position[person.car_index],
+                    "part": person.part,
+                    "label": person.label,
+                }
             instances.append(
-                Instance(
-                    category_id=CATEGORY_PERSON,
-                    mask=person.mask,
-                    keypoints=person.keypoints,
-                    extra={
-                        "interaction": {
-                            "vehicle_index": position[person.car_index],
-                            "part": person.part,
-                            "label": person.label,
-                        }
-                    },
-                )
+                Instance(category_id=CATEGORY_PERSON, mask=person.mask, keypoints=person.keypoints, extra=extra)
             )
         sample = Sample(
             image=result.image,

@@ -329,10 +329,15 @@ class _Scenes:
 
 @pytest.fixture(scope="module")
 def vhi_dataset(apollo_shared, body):
-    from augment.edit import EditConfig
     from datamodules.augmented import AugmentedDataset
 
-    cfg = EditConfig(
+    return AugmentedDataset(_Scenes(apollo_shared, (846, 677), [0, 3, 7]), edit=_vhi_config(), seed=3)
+
+
+def _vhi_config():
+    from augment.edit import EditConfig
+
+    return EditConfig(
         p_edit=1.0,
         parts=("door_fl", "door_fr", "door_bl", "door_br", "trunk", "bonnet"),
         p_movable=1.0,
@@ -341,7 +346,6 @@ def vhi_dataset(apollo_shared, body):
         max_humans=2,
         min_area=800,
     )
-    return AugmentedDataset(_Scenes(apollo_shared, (846, 677), [0, 3, 7]), edit=cfg, seed=3)
 
 
 def test_edit_adds_people_with_labels(vhi_dataset):
@@ -374,6 +378,65 @@ def test_edit_with_people_is_deterministic(vhi_dataset):
     assert all(np.array_equal(x.mask, y.mask) for x, y in zip(a.instances, b.instances, strict=True))
 
 
+@pytest.fixture(scope="module")
+def bystander_dataset(apollo_shared, body):
+    from dataclasses import replace
+
+    from datamodules.augmented import AugmentedDataset
+
+    cfg = replace(_vhi_config(), p_bystander=1.0, max_bystanders=2)
+    return AugmentedDataset(_Scenes(apollo_shared, (846, 677), [0, 3]), edit=cfg, seed=3)
+
+
+def test_edit_adds_bystanders_without_interaction(bystander_dataset):
+    from augment.vocab import CATEGORY_PERSON
+    from datamodules.sample import to_tensors
+
+    counts = {"bystanders": 0, "interacting": 0}
+    for i in range(len(bystander_dataset)):
+        s = bystander_dataset.sample(0, i)
+        persons = [x for x in s.instances if x.category_id == CATEGORY_PERSON]
+        cars = [x for x in s.instances if x.category_id != CATEGORY_PERSON]
+        for p in persons:
+            counts["interacting" if "interaction" in p.extra else "bystanders"] += 1
+            assert p.keypoints.shape == (17, 3) and p.mask.sum() > 0
+            assert not any((c.mask & p.mask).any() for c in cars)  # the cars' masks lost what it hides
+        _, target = to_tensors(s, keep_categories=(1, 2, 3))
+        assert len(target["interactions"]) == sum("interaction" in p.extra for p in persons)  # none for bystanders
+    assert counts["bystanders"] >= 2 and counts["interacting"] >= 1, counts
+
+
+def test_edit_with_bystanders_is_deterministic_whatever_came_before(bystander_dataset):
+    """A sample is the same in a process that drew others first or that starts with empty collider caches
+    (what differs between DataLoader workers)."""
+    from augment.human import synth
+
+    a = bystander_dataset.sample(2, 1)
+    synth._SOLIDS.clear()
+    synth._COLLIDERS.clear()
+    b = bystander_dataset.sample(2, 1)
+    bystander_dataset.sample(2, 0)
+    c = bystander_dataset.sample(2, 1)
+    for other in (b, c):
+        assert np.array_equal(a.image, other.image)
+        assert [x.category_id for x in a.instances] == [x.category_id for x in other.instances]
+        assert all(np.array_equal(x.mask, y.mask) for x, y in zip(a.instances, other.instances, strict=True))
+
+
+def test_edit_with_zero_bystanders_is_unchanged(apollo_shared, vhi_dataset):
+    from dataclasses import replace
+
+    from datamodules.augmented import AugmentedDataset
+
+    cfg = replace(_vhi_config(), p_bystander=0.0, max_bystanders=3)
+    capped = AugmentedDataset(_Scenes(apollo_shared, (846, 677), [0, 3, 7]), edit=cfg, seed=3)
+    a, b = vhi_dataset.sample(0, 1), capped.sample(0, 1)
+    assert np.array_equal(a.image, b.image) and len(a.instances) == len(b.instances)
+    assert all(
+        np.array_equal(x.mask, y.mask) and x.extra == y.extra for x, y in zip(a.instances, b.instances, strict=True)
+    )
+
+
 def test_vus_vhi_config_composes():
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
@@ -385,6 +448,8 @@ def test_vus_vhi_config_composes():
         cfg = compose("train", overrides=["augment=vus_vhi"])
     edit = EditConfig.from_dict(OmegaConf.to_container(cfg.augment.edit, resolve=True))
     assert edit.p_human > 0 and edit.warp == "inverse"  # vus.yaml's settings plus people
+    assert edit.p_bystander > 0 and edit.max_bystanders >= 1  # and bystanders
+    assert EditConfig().p_bystander == 0.0  # VUS alone (augment=vus) adds none
 
 
 # ------------------------------------------------------------- synthetic world: people in the test split
@@ -422,8 +487,47 @@ def test_synthetic_test_split_with_people(tmp_path, body):
         assert pm.sum() == p["area"] and not (pm & cm).any()
 
 
+@pytest.mark.slow
+def test_synthetic_test_split_with_bystanders(tmp_path, body):
+    import json
+
+    from datamodules.synthetic import build_world
+    from datamodules.vus_coco import VUSCocoDataset, decode_segmentation
+
+    out = build_world(
+        tmp_path / "w",
+        progress=False,
+        num_images=1,
+        num_test_images=2,
+        resolution=(640, 512),
+        uncommon_fraction=1.0,
+        people_fraction=1.0,
+        bystander_fraction=1.0,
+        max_bystanders=2,
+        workers=1,
+        seed=1,
+    )
+    doc = json.loads((out / "vus_test.json").read_text())
+    persons = [a for a in doc["annotations"] if a["category_id"] == 3]
+    bystanders = [a for a in persons if "interaction" not in a]
+    assert bystanders and len(bystanders) < len(persons), "expected interacting people and bystanders"
+    H, W = 512, 640
+    for p in bystanders:
+        assert len(p["keypoints"]) == 51 and p["num_keypoints"] > 0
+        pm = decode_segmentation(p["segmentation"], H, W, "person")
+        assert pm.sum() == p["area"]
+        for car in (a for a in doc["annotations"] if a["image_id"] == p["image_id"] and a["category_id"] != 3):
+            assert not (pm & decode_segmentation(car["segmentation"], H, W, "car")).any()
+    # Its VUS test set loads, the bystanders as people without an interaction row.
+    ds = VUSCocoDataset(out / "vus_test.json")
+    n = sum(1 for i in range(len(ds)) for x in ds[i].instances if x.category_id == 3 and "interaction" not in x.extra)
+    assert n == len(bystanders)
+    assert json.loads((out / "world.json").read_text())["settings"]["bystander_fraction"] == 1.0
+
+
 def test_world_without_people_keeps_its_cache_key():
-    """Default worlds (no people) hash as they did before the people settings existed: caches stay valid."""
+    """Default worlds (no people, no bystanders) hash as they did before the people and bystander settings
+    existed: caches stay valid."""
     import hashlib
     import json
     from dataclasses import asdict
@@ -432,8 +536,181 @@ def test_world_without_people_keeps_its_cache_key():
 
     s = WorldSettings()
     d = asdict(s)
-    for k in ("workers", "people_fraction", "max_people"):
+    for k in ("workers", "people_fraction", "max_people", "bystander_fraction", "max_bystanders"):
         d.pop(k)
     d["format"] = WORLD_FORMAT_VERSION
     assert s.cache_key() == hashlib.sha256(json.dumps(d, sort_keys=True, default=list).encode()).hexdigest()[:20]
     assert WorldSettings(people_fraction=0.5).cache_key() != s.cache_key()
+    # A cap without bystanders changes nothing; bystanders change the world.
+    assert WorldSettings(max_bystanders=5).cache_key() == s.cache_key()
+    with_people = WorldSettings(people_fraction=0.5)
+    assert WorldSettings(people_fraction=0.5, max_bystanders=5).cache_key() == with_people.cache_key()
+    assert WorldSettings(people_fraction=0.5, bystander_fraction=0.5).cache_key() != with_people.cache_key()
+    assert WorldSettings(bystander_fraction=0.5).cache_key() != s.cache_key()
+
+
+# ------------------------------------------------------------------------ bystanders (no interaction)
+@pytest.fixture(scope="module")
+def street(apollo_shared):
+    """A real pose file's cars (real models, fixture parts), rendered shaded, with its fragments."""
+    from augment.edit.scene import render_scene
+    from datamodules.shaded_scenes import build_scene, load_real
+    from vusnet.bench.augment import FIXTURE_PARTS
+
+    models, poses = load_real(apollo_shared / "car_models_json", FIXTURE_PARTS, apollo_shared / "car_poses")
+    scene = build_scene(models, poses[3], (846, 677))
+    return scene, render_scene(scene)
+
+
+def _people(street, seed, candidates=(), **kw):
+    """``add_people`` on a copy of the street: (image, fragments, people, rng after)."""
+    from augment.human.synth import add_people
+    from augment.raster import Raster
+
+    scene, state = street
+    image = scene.image.copy()
+    st = Raster.empty(*state.depth.shape)
+    st.depth[:], st.mesh_id[:] = state.depth, state.mesh_id
+    rng = np.random.default_rng(seed)
+    people = add_people(image, st, scene.K, scene.cars, list(candidates), 1.0, rng, None, **kw)
+    return image, st, people, rng
+
+
+def _vehicles(scene, opened: dict):
+    from augment.human.synth import scene_vehicle
+
+    return [scene_vehicle(scene.cars, i, opened.get(i, {})) for i in range(len(scene.cars))]
+
+
+def test_bystanders_at_closed_cars_are_persons_without_interaction(street):
+    from augment.human.synth import HumanConfig, bystander_anchors
+
+    scene, state = street
+    image, st, people, _ = _people(street, 0, p_bystander=1.0, max_bystanders=3)
+    anchors = bystander_anchors(scene.cars, scene.K, scene.size, HumanConfig())
+    assert len(anchors) >= 2, anchors
+    assert people and all(p.bystander for p in people), [(p.label, p.part) for p in people]
+    assert all(p.part is None and p.label is None for p in people)
+    assert len({p.car_index for p in people}) == len(people) and {p.car_index for p in people} <= set(anchors)
+    seen = [p for p in people if p.area > 0]
+    assert seen, "no bystander is visible"
+    for p in seen:
+        assert p.keypoints.shape == (17, 3) and set(np.unique(p.keypoints[:, 2])) <= {0.0, 1.0, 2.0}
+        assert p.mask.sum() == p.area and (st.mesh_id[p.mask] == -1).all()  # the cars lose what it hides
+        assert not np.array_equal(image[p.mask], scene.image[p.mask])
+        near = ndimage.binary_dilation(p.mask, iterations=2)
+        assert all(near[int(round(y)), int(round(x))] for x, y, v in p.keypoints if v == 2)
+        ys, xs = np.nonzero(p.mask)
+        assert p.bbox == [xs.min(), ys.min(), xs.max() - xs.min() + 1, ys.max() - ys.min() + 1]
+
+
+def test_bystander_stands_on_the_ground_clear_of_cars_and_opened_parts(street, body):
+    """Beside a car with its front-left door opened, for several seeds: feet on the ground, no vertex inside any
+    car near it (an independent finer solid), feet clear of the opened door, no vertex on the door."""
+    from scipy.spatial import cKDTree
+
+    from augment.camera import rotate_about_hinge
+    from augment.human.placement import PlacementConfig, sample_surface
+    from augment.human.synth import add_bystander, nearby_vehicles
+
+    scene, state = street
+    anchor = next(i for i, c in enumerate(scene.cars) if c.parts is not None and "door_fl" in c.parts.parts)
+    angle = np.deg2rad(60.0)
+    cars = _vehicles(scene, {anchor: {"door_fl": angle}})
+    car = cars[anchor]
+    near = nearby_vehicles(car, cars, PlacementConfig().bystander_gap[1] + 1.0)
+    solids = {}
+    p = car.parts.parts["door_fl"]
+    door, _ = sample_surface(
+        rotate_about_hinge(car.vertices, p.hinge.origin, p.hinge.direction, angle), car.faces[p.faces], 0.005
+    )
+    up = np.asarray(car.parts.frame["up"])
+    clearance = PlacementConfig().bystander_clearance
+    for seed in range(4):
+        res = add_bystander(
+            scene.image, state.depth, scene.K, car, None, np.random.default_rng(seed), nearby=near, body=body
+        )
+        assert res.interaction is None and res.placement.targets == {} and res.placement.luggage_vertices is None
+        v = res.placement.body.vertices  # the anchor's model frame
+        h = v @ up - res.placement.ground
+        assert abs(h.min()) < 0.05 and h.max() > 1.2, f"seed {seed}: feet {h.min():.3f} m, top {h.max():.2f} m"
+        cam = v @ car.R_g.T + car.t_g
+        for o in near:
+            key = o.name, len(o.vertices)
+            if key not in solids:
+                solids[key] = _solid(o.vertices, o.faces, 0.02)
+            depth, lo = solids[key]
+            q = (cam - o.t_g) @ o.R_g  # into o's model frame
+            i = np.floor((q - lo) / 0.02).astype(int)
+            ok = np.all((i >= 0) & (i < depth.shape), axis=1)
+            d = depth[i[ok, 0], i[ok, 1], i[ok, 2]]
+            assert d.size == 0 or d.max() <= 0.04, f"seed {seed}: body {d.max():.3f} m inside {o.name}"
+        # Not at the opened part: the feet stay clear of the door on the ground, and no vertex touches it.
+        feet = res.placement.body_to_model[1]
+        gap = (door - feet) - np.outer((door - feet) @ up, up)  # on the ground plane
+        assert np.linalg.norm(gap, axis=1).min() >= clearance - 1e-6
+        dist, _ = cKDTree(door).query(v, distance_upper_bound=0.1)
+        assert dist.min() > 0.02
+
+
+def test_bystanders_keep_clear_of_interacting_people(street):
+    scene, _ = street
+    opened = [
+        (i, "door_fl", np.deg2rad(60.0)) for i, c in enumerate(scene.cars) if c.parts and "door_fl" in c.parts.parts
+    ]
+    for seed in (1, 2):  # seeds whose door placements succeed for one car at least
+        _, _, people, _ = _people(street, seed, opened, max_people=2, p_bystander=1.0, max_bystanders=3)
+        kinds = [p.bystander for p in people]
+        assert kinds == sorted(kinds), "interacting people first, then bystanders"
+        assert not all(kinds) and any(kinds), kinds
+        for k, p in enumerate(people):  # masks own their pixels: no two people share one
+            for q in people[k + 1 :]:
+                assert not (p.mask & q.mask).any()
+
+
+def test_bystander_keeps_clear_of_points_to_avoid(street, body):
+    """A bystander drawn with the ground point of an earlier one to avoid stands a clearance away from it."""
+    from augment.human.placement import PlacementConfig
+    from augment.human.synth import add_bystander, nearby_vehicles
+
+    scene, state = street
+    cars = _vehicles(scene, {})
+    car = cars[2]
+    near = nearby_vehicles(car, cars, 2.6)
+    first = add_bystander(
+        scene.image, state.depth, scene.K, car, None, np.random.default_rng(3), nearby=near, body=body
+    )
+    feet = car.R_g @ first.placement.body_to_model[1] + car.t_g  # camera frame
+    again = add_bystander(
+        scene.image, state.depth, scene.K, car, None, np.random.default_rng(3), nearby=near, avoid=feet[None], body=body
+    )
+    up = car.R_g @ np.asarray(car.parts.frame["up"])
+    d = car.R_g @ again.placement.body_to_model[1] + car.t_g - feet
+    assert np.linalg.norm(d - (d @ up) * up) >= PlacementConfig().bystander_clearance
+    assert again.placement.extra["rejected"].get("clearance", 0) >= 1  # the first draw (the same spot) was refused
+
+
+def test_bystanders_same_seed_same_sample(street):
+    a_img, _, a, a_rng = _people(street, 5, p_bystander=1.0, max_bystanders=3)
+    b_img, _, b, b_rng = _people(street, 5, p_bystander=1.0, max_bystanders=3)
+    c_img, _, c, _ = _people(street, 6, p_bystander=1.0, max_bystanders=3)
+    assert a and np.array_equal(a_img, b_img) and a_rng.bit_generator.state == b_rng.bit_generator.state
+    assert [(p.car_index, p.area, p.bbox) for p in a] == [(p.car_index, p.area, p.bbox) for p in b]
+    assert all(np.array_equal(p.keypoints, q.keypoints) for p, q in zip(a, b, strict=True))
+    assert not np.array_equal(a_img, c_img)
+
+
+def test_zero_bystanders_draw_nothing(street):
+    """p_bystander 0 (whatever the cap) adds nobody and leaves the rng where it was without bystanders."""
+    scene, _ = street
+    opened = [
+        (i, "door_fl", np.deg2rad(60.0)) for i, c in enumerate(scene.cars) if c.parts and "door_fl" in c.parts.parts
+    ]
+    img0, _, p0, rng0 = _people(street, 1, opened, max_people=2)
+    img1, _, p1, rng1 = _people(street, 1, opened, max_people=2, p_bystander=0.0, max_bystanders=4)
+    assert p0 and not any(p.bystander for p in p0)
+    assert np.array_equal(img0, img1) and rng0.bit_generator.state == rng1.bit_generator.state
+    assert [(p.car_index, p.label, p.area) for p in p0] == [(p.car_index, p.label, p.area) for p in p1]
+    img2, st2, p2, rng2 = _people(street, 2, (), p_bystander=0.0, max_bystanders=4)  # nothing to do at all
+    assert p2 == [] and np.array_equal(img2, scene.image)
+    assert rng2.bit_generator.state == np.random.default_rng(2).bit_generator.state

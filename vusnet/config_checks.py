@@ -77,8 +77,9 @@ Check = tuple[str, Callable[[object], str | None]]
 
 _EDIT: list[Check] = [
     (f"augment.edit.{k}", probability)
-    for k in ("p_edit", "p_movable", "p_lights", "p_human", "min_visible_fraction", "max_truncation")
+    for k in ("p_edit", "p_movable", "p_lights", "p_human", "p_bystander", "min_visible_fraction", "max_truncation")
 ] + [
+    ("augment.edit.max_bystanders", non_negative_int),
     ("augment.edit.min_visible_rate", probability),
     ("augment.edit.angle_fraction", ordered_fraction_pair),
     ("augment.edit.max_edits", non_negative_int),
@@ -97,6 +98,8 @@ def _world(prefix: str) -> list[Check]:
         (f"{prefix}val_fraction", probability),
         (f"{prefix}uncommon_fraction", probability),
         (f"{prefix}people_fraction", probability),
+        (f"{prefix}bystander_fraction", probability),
+        (f"{prefix}max_bystanders", non_negative_int),
         (f"{prefix}cars_per_image", ordered_count_pair),
         (f"{prefix}num_models", positive_int),
         (f"{prefix}min_area", non_negative),

@@ -9,8 +9,9 @@ Pipeline per image (stage names are those of the timings and of ``vusnet-bench a
 3. ``invisible``: reverse side (BRDF under the image's environment map) and revealed interior
    (``augment.edit.invisible``), then depth-tested compositing (``augment.edit.composite``).
 4. ``lights``: lamp recolouring with glow (``augment.edit.lights``).
-5. ``human`` (only with ``EditConfig.p_human > 0``): people interacting with opened doors, trunks and
-   bonnets (VHI data, ``augment.human.synth.add_people``), depth-tested against the edited scene.
+5. ``human`` (only with ``EditConfig.p_human > 0`` or ``p_bystander > 0``): people interacting with opened
+   doors, trunks and bonnets, and bystanders beside cars without interacting (VHI data,
+   ``augment.human.synth.add_people``), depth-tested against the edited scene.
 6. ``labels``: instance/part masks, boxes, categories, state vectors from the final scene state (a
    person hides the car pixels behind it).
 
@@ -58,7 +59,8 @@ class EditResult:
         stats: Counter of skip reasons (``augment.edit.sampler.SKIP_REASONS``) and ``edited``.
         timings: stage -> milliseconds summed over the image (``STAGES``).
         env_map: the environment map estimated from the image, if one was needed.
-        people: ``augment.human.synth.PersonLabel`` per person added (``EditConfig.p_human``).
+        people: ``augment.human.synth.PersonLabel`` per person added (``EditConfig.p_human``), then per
+            bystander (``EditConfig.p_bystander``; ``PersonLabel.bystander``).
         regions: with ``record_regions=True``, (H, W) bool per :data:`REGIONS` name: the pixels the edit
             wrote as that region (in the final image); otherwise None.
     """
@@ -383,10 +385,12 @@ def edit_scene(
             info[e.car_index] = res
             applied.append(e)
     people = []
-    if config.p_human > 0 and applied:
+    if (config.p_human > 0 and applied) or config.p_bystander > 0:
         from augment.human.synth import add_people
 
         t = time.perf_counter()
+        if env is None and config.envmap == "image" and config.p_bystander > 0:
+            env = estimate_env_map(scene.image)  # bystanders are lit as the scene, edited cars or not
         opened = [
             (e.car_index, m.part, m.angle) for e in applied for m in e.motions if m.part in info[e.car_index]["parts"]
         ]  # parts that were really opened in the image
@@ -401,6 +405,8 @@ def edit_scene(
             env,
             max_people=config.max_humans,
             stats=reasons,
+            p_bystander=config.p_bystander,
+            max_bystanders=config.max_bystanders,
         )
         _tick(timings, "human", t)
     t = time.perf_counter()

@@ -57,6 +57,11 @@ class EditConfig:
         p_human: probability that an edited car with an opened door, trunk or bonnet gets a person
             interacting with it (VHI data, ``augment.human``; 0 = VUS only, the body asset is not loaded).
         max_humans: at most this many people per image.
+        p_bystander: probability that an image gets bystanders, people standing or walking beside its
+            cars (closed or opened, clear of the opened parts) without interacting: person labels with
+            keypoints and no interaction record (``augment.human.synth.add_people``; 0 = none).
+        max_bystanders: an image with bystanders gets 1..max_bystanders of them (uniform), each beside a
+            different car.
     """
 
     p_edit: float = 0.5
@@ -82,6 +87,8 @@ class EditConfig:
     relight: bool = True
     p_human: float = 0.0
     max_humans: int = 2
+    p_bystander: float = 0.0
+    max_bystanders: int = 2
 
     def pixel_scale(self, width: int) -> float:
         """Factor from the pixel thresholds as configured to pixels of an image ``width`` wide."""
@@ -109,6 +116,10 @@ class EditConfig:
             raise ValueError(f"EditConfig.angle_fraction: expected 0 <= lo <= hi <= 1, got {self.angle_fraction}")
         if not (0.0 <= self.p_human <= 1.0):
             raise ValueError(f"EditConfig.p_human: expected a probability in [0, 1], got {self.p_human}")
+        if not (0.0 <= self.p_bystander <= 1.0):
+            raise ValueError(f"EditConfig.p_bystander: expected a probability in [0, 1], got {self.p_bystander}")
+        if self.max_bystanders < 0:
+            raise ValueError(f"EditConfig.max_bystanders: expected >= 0, got {self.max_bystanders}")
         if self.max_parts < 1:
             raise ValueError(f"EditConfig.max_parts: expected >= 1, got {self.max_parts}")
 

@@ -184,12 +184,59 @@ MOTIONS: dict[str, Motion] = {
 }
 
 
+#: Poses of bystanders, people near cars who do not interact with them (no part, no interaction label;
+#: ``augment.human.synth.add_bystander``): standing with the weight shifting, and a walk cycle (phase 0:
+#: the lead leg forward and the opposite arm swung forward; 0.5: legs passing; 1: the trail leg forward).
+#: No hand has a target (``primary_ik`` 0).
+BYSTANDER_MOTIONS: dict[str, Motion] = {
+    "stand": Motion(
+        "stand",
+        [
+            Keyframe(0.0, primary_ik=0.0, head_pitch=-3, primary_flex=5, secondary_flex=5),
+            Keyframe(
+                1.0, primary_ik=0.0, torso_yaw=10, head_pitch=5, lead_knee=10, primary_elbow=30, secondary_flex=12
+            ),
+        ],
+    ),
+    "walk": Motion(
+        "walk",
+        [
+            Keyframe(
+                0.0,
+                primary_ik=0.0,
+                torso_pitch=4,
+                lead_hip=22,
+                lead_knee=6,
+                trail_hip=-14,
+                trail_knee=18,
+                primary_flex=-18,
+                secondary_flex=22,
+                secondary_elbow=25,
+            ),
+            Keyframe(0.5, primary_ik=0.0, torso_pitch=4, lead_hip=-4, lead_knee=8, trail_hip=18, trail_knee=40),
+            Keyframe(
+                1.0,
+                primary_ik=0.0,
+                torso_pitch=4,
+                lead_hip=-14,
+                lead_knee=18,
+                trail_hip=22,
+                trail_knee=6,
+                primary_flex=22,
+                primary_elbow=25,
+                secondary_flex=-18,
+            ),
+        ],
+    ),
+}
+
+
 @dataclass
 class MotionSample:
     """One sampled frame of a motion, ready for placement.
 
     Attributes:
-        motion: motion name (the interaction label).
+        motion: motion name (the interaction label, or a :data:`BYSTANDER_MOTIONS` pose).
         phase: sampled phase in [0, 1] after timing warp.
         frame: the interpolated, jittered :class:`Keyframe`.
         primary: 'L' or 'R', the body side of the primary hand.
@@ -218,9 +265,10 @@ def sample_motion(
     Timing: ``phase = u ** gamma`` with ``u ~ U(0, 1)`` and ``gamma ~ logU(0.6, 1.6)``, i.e. per-sample
     speed-up or slow-down of the sequence.
     """
-    if name not in MOTIONS:
-        raise KeyError(f"unknown motion {name!r}; expected one of {', '.join(MOTIONS)}")
-    m = MOTIONS[name]
+    known = {**MOTIONS, **BYSTANDER_MOTIONS}
+    if name not in known:
+        raise KeyError(f"unknown motion {name!r}; expected one of {', '.join(known)}")
+    m = known[name]
     gamma = float(np.exp(rng.uniform(np.log(0.6), np.log(1.6))))
     phase = float(rng.uniform() ** gamma)
     k = m.at(phase)

@@ -222,6 +222,8 @@ class PlacementConfig:
     rear_gap: tuple[float, float] = (0.18, 0.35)  # behind the rear bumper
     front_gap: tuple[float, float] = (0.10, 0.22)  # in front of the front bumper
     yaw_jitter_deg: float = 15.0
+    bystander_gap: tuple[float, float] = (0.35, 1.6)  # a bystander's feet this far out of the car's footprint box
+    bystander_clearance: float = 0.9  # ground distance of a bystander's feet from opened parts and other people
 
 
 @dataclass
@@ -344,6 +346,22 @@ def _part_geometry(vertices, faces, parts: PartAnnotation, part: str, angle: flo
     return p, closed, opened
 
 
+def car_axes(frame: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The car's ``front``, ``left``, ``up`` (model frame, unit, right-handed: front = left x up) from its part
+    annotation's ``frame`` (left made orthogonal to up)."""
+    F, L, U = (np.asarray(frame[k], dtype=np.float64) for k in ("front", "left", "up"))
+    L = L - (L @ U) * U
+    L /= np.linalg.norm(L)
+    return np.cross(L, U), L, U
+
+
+def feet_on_ground(body: BodyModel, rest_v: np.ndarray, heads: np.ndarray, D: np.ndarray) -> np.ndarray:
+    """(3,) body-frame translation that puts the posed shoes' lowest point on the body's ground (y = 0)."""
+    W, pj = body.forward_kinematics(D, heads)
+    shoes = body.skin(rest_v, heads, W, pj, body.region_vertices("shoes"))
+    return np.array([0.0, -shoes[:, 1].min(), 0.0])
+
+
 def place_body(
     body: BodyModel,
     sample_fn,
@@ -370,10 +388,7 @@ def place_body(
     cfg = config or PlacementConfig()
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
-    F, L, U = (np.asarray(parts.frame[k], dtype=np.float64) for k in ("front", "left", "up"))
-    L = L - (L @ U) * U
-    L /= np.linalg.norm(L)
-    F = np.cross(L, U)  # right-handed: front = left x up
+    F, L, U = car_axes(parts.frame)
     ground = float((vertices @ U).min())
     p, closed, opened = _part_geometry(vertices, faces, parts, part, angle)
     if collider is None:
@@ -387,7 +402,6 @@ def place_body(
         )
     collider.set_angle(angle)
     proj_f, proj_l = vertices @ F, vertices @ L
-    shoe_ids = body.region_vertices("shoes")
     stride_ids = np.arange(0, len(body.rest_vertices), cfg.collision_stride)
     last_reason = "no candidate drawn"
     rejected: Counter = Counter()
@@ -472,12 +486,9 @@ def place_body(
         rest_v, heads = body.shaped(s.betas)
         D = frame_rotations(body, frame, s.primary, heads)
         # ---- feet on the ground: posed shoes' lowest point -> ground.
-        W, pj = body.forward_kinematics(D, heads)
-        shoes = body.skin(rest_v, heads, W, pj, shoe_ids)
-        lift = -shoes[:, 1].min()
+        trans = feet_on_ground(body, rest_v, heads, D)
         origin = base + ground * U  # base lies in the plane through the model origin; drop it to the ground
         origin = origin - (origin @ U) * U + ground * U
-        trans = np.array([0.0, lift, 0.0])
         sec = "R" if s.primary == "L" else "L"
         case_centre = None
         if s.luggage_size is not None:
@@ -568,6 +579,112 @@ def place_body(
     )
 
 
+#: A collider placed in the scene for :func:`place_bystander`: ``(R, t, collider, angle)``, the rigid map
+#: ``q = R p + t`` of the bystander's car model frame into the collider's model frame, and the angle
+#: (radians) its part is opened by (set right before each test: colliders are shared per model and part).
+SceneCollider = tuple[np.ndarray, np.ndarray, CarCollider, float]
+
+
+def _footprint_point(box: tuple[float, float, float, float], gap: float, rng: np.random.Generator):
+    """A point ``(f, l)`` on the footprint box ``(f_min, f_max, l_min, l_max)`` grown by ``gap`` (uniform
+    along its perimeter)."""
+    f0, f1, l0, l1 = box[0] - gap, box[1] + gap, box[2] - gap, box[3] + gap
+    u = rng.uniform(0.0, 2.0 * ((f1 - f0) + (l1 - l0)))
+    for length, point in (
+        (f1 - f0, lambda a: (f0 + a, l1)),  # the car's left side
+        (f1 - f0, lambda a: (f1 - a, l0)),  # its right side
+        (l1 - l0, lambda a: (f1, l1 - a)),  # in front
+        (l1 - l0, lambda a: (f0, l0 + a)),  # behind
+    ):
+        if u <= length:
+            return point(u)
+        u -= length
+    return f0, l0
+
+
+def place_bystander(
+    body: BodyModel,
+    sample_fn,
+    vertices: np.ndarray,
+    frame: dict,
+    rng: np.random.Generator,
+    colliders: list[SceneCollider],
+    avoid: np.ndarray | None = None,
+    in_view=None,
+    config: PlacementConfig | None = None,
+) -> Placement:
+    """Place a bystander: a body standing or walking on the ground beside a car without interacting with it
+    (all in that car's model frame).
+
+    The feet's centre is drawn uniformly on the perimeter of the car's footprint box (along ``front`` and
+    ``left``) grown by ``config.bystander_gap``; the body faces a uniform random direction. A candidate is
+    rejected when its feet come within ``config.bystander_clearance`` (on the ground) of a point of ``avoid``
+    (opened parts, other people), when ``in_view`` says it is out of view, or when the body penetrates any of
+    ``colliders`` (every car near it, opened parts included) by more than ``config.tolerance``.
+
+    Args:
+        body: the body model. sample_fn: ``sample_fn(rng) -> MotionSample`` (a ``BYSTANDER_MOTIONS`` pose).
+        vertices: (V, 3) the car (model frame, metres); ``frame``: its part annotation's front/left/up.
+        colliders: see :data:`SceneCollider`. avoid: (M, 3) points (this model frame) or None.
+        in_view: ``in_view(vertices (N, 3) model frame) -> bool``, or None to accept any.
+    Returns:
+        a :class:`Placement` with no targets, palms or luggage.
+    Raises:
+        PlacementError: after ``config.max_tries`` candidates failed.
+    """
+    cfg = config or PlacementConfig()
+    vertices = np.asarray(vertices, dtype=np.float64)
+    F, L, U = car_axes(frame)
+    ground = float((vertices @ U).min())
+    box = (
+        float((vertices @ F).min()),
+        float((vertices @ F).max()),
+        float((vertices @ L).min()),
+        float((vertices @ L).max()),
+    )
+    avoid_fl = None if avoid is None or not len(avoid) else np.stack([avoid @ F, avoid @ L], axis=1)
+    stride_ids = np.arange(0, len(body.rest_vertices), cfg.collision_stride)
+    rejected: Counter = Counter()
+    last_reason = "no candidate drawn"
+    for attempt in range(1, cfg.max_tries + 1):
+        s = sample_fn(rng)
+        along, across = _footprint_point(box, rng.uniform(*cfg.bystander_gap), rng)
+        yaw = rng.uniform(0.0, 2.0 * np.pi)
+        if avoid_fl is not None and np.linalg.norm(avoid_fl - [along, across], axis=1).min() < cfg.bystander_clearance:
+            last_reason = "too near an opened part or a person"
+            rejected["clearance"] += 1
+            continue
+        facing = np.cos(yaw) * F + np.sin(yaw) * L
+        R_bm = np.column_stack([np.cross(U, facing), U, facing])  # body (x left, y up, z forward) -> model
+        origin = along * F + across * L + ground * U
+        rest_v, heads = body.shaped(s.betas)
+        D = frame_rotations(body, s.frame, s.primary, heads)
+        W, pj = body.forward_kinematics(D, heads, feet_on_ground(body, rest_v, heads, D))
+        verts_b = body.skin(rest_v, heads, W, pj)
+        placed = PosedBody(verts_b, pj, W, D, heads, body.keypoints(verts_b)).transformed(R_bm, origin)
+        if in_view is not None and not in_view(placed.vertices):
+            last_reason = "out of view"
+            rejected["view"] += 1
+            continue
+        pts = placed.vertices[stride_ids]
+        hit = False
+        for R, t, collider, angle in colliders:
+            collider.set_angle(angle)
+            if collider.penetrating(pts @ np.asarray(R).T + t, cfg.tolerance).any():
+                hit = True
+                break
+        if hit:
+            last_reason = "the body penetrates a car"
+            rejected["collision"] += 1
+            continue
+        return Placement(
+            placed, {}, {}, s, attempt, (R_bm, origin), None, None, ground, extra={"rejected": dict(rejected)}
+        )
+    raise PlacementError(
+        f"bystander: no valid placement in {cfg.max_tries} tries (rejected: {dict(rejected)}; last: {last_reason})"
+    )
+
+
 __all__ = [
     "CarCollider",
     "CarSolid",
@@ -575,6 +692,9 @@ __all__ = [
     "PlacementConfig",
     "PlacementError",
     "place_body",
+    "place_bystander",
+    "car_axes",
+    "feet_on_ground",
     "two_bone_ik",
     "box_mesh",
     "sample_surface",

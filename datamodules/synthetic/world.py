@@ -73,6 +73,11 @@ class WorldSettings:
     # needs the body asset, built on first use). At most ``max_people`` per image.
     people_fraction: float = 0.0
     max_people: int = 2
+    # Bystanders in the test split (opt-in likewise): the probability that a test image gets people standing
+    # or walking beside its cars (closed or opened, clear of the opened parts) without interacting, then
+    # 1..max_bystanders of them; person labels with keypoints and no interaction record.
+    bystander_fraction: float = 0.0
+    max_bystanders: int = 2
 
     @classmethod
     def from_dict(cls, d: dict) -> WorldSettings:
@@ -102,6 +107,9 @@ class WorldSettings:
         if not d["people_fraction"]:  # worlds without people are the same as before these settings existed
             d.pop("people_fraction")
             d.pop("max_people")
+        if not d["bystander_fraction"]:  # likewise for worlds without bystanders
+            d.pop("bystander_fraction")
+            d.pop("max_bystanders")
         d["format"] = WORLD_FORMAT_VERSION
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=list).encode()).hexdigest()[:20]
 
@@ -295,7 +303,8 @@ def _render_job(job: tuple[str, int, str]) -> dict:
     if split == "paired":
         return _paired_job(scene, index, image_id)
     res = render_scene(scene)
-    people = _add_people(scene, res, index) if split == "test" and s.people_fraction > 0 else []
+    with_people = split == "test" and (s.people_fraction > 0 or s.bystander_fraction > 0)
+    people = _add_people(scene, res, index) if with_people else []
     out = {
         "split": split,
         "image_id": image_id,
@@ -308,8 +317,9 @@ def _render_job(job: tuple[str, int, str]) -> dict:
 
 
 def _add_people(scene: Scene, res: RenderResult, index: int) -> list:
-    """People interacting with the truly opened parts of the test cars (``people_fraction``), drawn into
-    ``res.image``; the cars' instance and part masks lose the pixels a person hides."""
+    """People interacting with the truly opened parts of the test cars (``people_fraction``), then bystanders
+    (``bystander_fraction``), drawn into ``res.image``; the cars' instance and part masks lose the pixels a
+    person hides."""
     from types import SimpleNamespace
 
     from augment.human.synth import add_people
@@ -336,7 +346,19 @@ def _add_people(scene: Scene, res: RenderResult, index: int) -> list:
     state.depth[solid] = r.depth[solid]
     state.mesh_id[solid] = r.mesh_id[solid]
     image = res.image.copy()
-    people = add_people(image, state, scene.K, cars, opened, s.people_fraction, rng, scene.env, max_people=s.max_people)
+    people = add_people(
+        image,
+        state,
+        scene.K,
+        cars,
+        opened,
+        s.people_fraction,
+        rng,
+        scene.env,
+        max_people=s.max_people,
+        p_bystander=s.bystander_fraction,
+        max_bystanders=s.max_bystanders,
+    )
     res.image[:] = image
     for p in people:
         hidden = p.mask | p.object_mask
@@ -347,7 +369,8 @@ def _add_people(scene: Scene, res: RenderResult, index: int) -> list:
 
 
 def _person_annotations(people: list, min_area: int) -> list[dict]:
-    """VUS-format person annotations; ``interaction.vehicle`` is resolved to the car's id when written."""
+    """VUS-format person annotations; ``interaction.vehicle`` is resolved to the car's id when written (a
+    bystander has no ``interaction``)."""
     from datamodules.vus_coco import encode_mask
 
     anns = []
@@ -355,18 +378,18 @@ def _person_annotations(people: list, min_area: int) -> list[dict]:
         if p.area < min_area:
             continue
         kp = np.asarray(p.keypoints, dtype=np.float64)
-        anns.append(
-            {
-                "category_id": CATEGORY_PERSON,
-                "bbox": [float(v) for v in p.bbox],
-                "segmentation": encode_mask(p.mask),
-                "area": float(p.area),
-                "iscrowd": 0,
-                "keypoints": [v for x, y, vis in kp for v in (float(x), float(y), int(vis))],
-                "num_keypoints": int((kp[:, 2] > 0).sum()),
-                "interaction": {"vehicle_car_index": int(p.car_index), "part": p.part, "label": p.label},
-            }
-        )
+        ann = {
+            "category_id": CATEGORY_PERSON,
+            "bbox": [float(v) for v in p.bbox],
+            "segmentation": encode_mask(p.mask),
+            "area": float(p.area),
+            "iscrowd": 0,
+            "keypoints": [v for x, y, vis in kp for v in (float(x), float(y), int(vis))],
+            "num_keypoints": int((kp[:, 2] > 0).sum()),
+        }
+        if not p.bystander:
+            ann["interaction"] = {"vehicle_car_index": int(p.car_index), "part": p.part, "label": p.label}
+        anns.append(ann)
     return anns
 
 
@@ -595,6 +618,9 @@ def build_world(out_dir: str | Path, progress: bool = True, overwrite: bool = Fa
     write_json(out / "vus_test.json", coco, separators=(",", ":"))
     settings_doc = asdict(s)
     settings_doc.pop("workers")
+    if not s.bystander_fraction:  # a world without bystanders is written as before the setting existed
+        settings_doc.pop("bystander_fraction")
+        settings_doc.pop("max_bystanders")
     write_json(out / "world.json", {"format": WORLD_FORMAT_VERSION, "settings": settings_doc}, indent=1, default=list)
     fsync_paths(unsynced)  # the bulk files were written without fsync: on disk before the world counts as whole
     (out / PARTIAL_MARKER).unlink()
