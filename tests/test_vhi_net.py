@@ -211,3 +211,44 @@ def test_vhi_overlay_draws_skeletons_and_links():
     assert (with_link[30:45, 20:80] == yellow).all(-1).sum() > 20
     no_link = draw_vhi_prediction(image, pred, pair_thresh=0.8)
     assert not (no_link == yellow).all(-1).any() and no_link[30:40, 10:20].any()  # the skeleton stays
+
+
+def _lit(**kw) -> VHILitModule:
+    torch.manual_seed(0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return VHILitModule(model=dict(DETECTOR), pairs_from="gt", vhi=HEAD, lr=0.01, warmup_iters=0, **kw)
+
+
+def test_head_has_its_own_learning_rate_and_gradient_clipping():
+    lit = _lit(head_lr_mult=10.0, grad_clip_norm=1.0)
+    opt = lit.configure_optimizers()[0][0]
+    detector, head = opt.param_groups
+    assert (detector["name"], head["name"]) == ("detector", "vhi_head")
+    assert detector["lr"] == pytest.approx(0.01) and head["lr"] == pytest.approx(0.1)
+    ids = {id(p) for g in opt.param_groups for p in g["params"]}
+    trainable = [p for p in lit.model.parameters() if p.requires_grad]
+    assert len(ids) == len(trainable) == sum(len(g["params"]) for g in opt.param_groups)  # each exactly once
+    assert {id(p) for p in lit.model.interaction_head.parameters()} <= {id(p) for p in head["params"]}
+    # Gradients of norm 100 on the detector and 0.5 on the head: per group, only the detector's are cut.
+    for g, norm in ((detector, 100.0), (head, 0.5)):
+        for p in g["params"]:
+            p.grad = torch.ones_like(p)
+        scale = norm / torch.sqrt(sum((p.grad**2).sum() for p in g["params"]))
+        for p in g["params"]:
+            p.grad *= scale
+    lit.configure_gradient_clipping(opt)
+
+    def norm(g):
+        return float(torch.sqrt(sum((p.grad**2).sum() for p in g["params"])))
+
+    # (float32 norms of millions of values agree to ~1e-3; one global norm would give the head 0.005)
+    assert norm(detector) == pytest.approx(1.0, rel=1e-2) and norm(head) == pytest.approx(0.5, rel=1e-2)
+
+
+def test_frozen_detector_leaves_one_group_and_bad_factor_is_refused():
+    lit = _lit(freeze_detector=True, head_lr_mult=5.0)
+    (head,) = lit.configure_optimizers()[0][0].param_groups
+    assert head["name"] == "vhi_head" and head["lr"] == pytest.approx(0.05)
+    with pytest.raises(ValueError, match="head_lr_mult"):
+        _lit(head_lr_mult=0.0)

@@ -276,10 +276,14 @@ class VUSLitModule(L.LightningModule):
             optimizer, gradient_clip_val=gradient_clip_val, gradient_clip_algorithm=gradient_clip_algorithm
         )
 
+    def param_groups(self) -> list[dict]:
+        """The optimiser's parameter groups: one of every trainable parameter at ``lr``. A subclass gives
+        a head its own group (a ``"lr"`` entry overrides ``lr``; :class:`~vusnet.lit.vhi.VHILitModule`)."""
+        return [{"params": [p for p in self.model.parameters() if p.requires_grad]}]
+
     def configure_optimizers(self):
         hp = self.hparams
-        params = [p for p in self.model.parameters() if p.requires_grad]
-        opt = torch.optim.SGD(params, lr=hp.lr, momentum=hp.momentum, weight_decay=hp.weight_decay)
+        opt = torch.optim.SGD(self.param_groups(), lr=hp.lr, momentum=hp.momentum, weight_decay=hp.weight_decay)
         if hp.lr_milestones:
             decay = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=list(hp.lr_milestones), gamma=hp.lr_gamma)
         else:

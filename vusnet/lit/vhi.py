@@ -48,6 +48,13 @@ class VHILitModule(VUSLitModule):
         vhi_evaluator: ``VHIEvaluator`` keywords (``iou_thresh``).
         predictions_score_thresh: detected pairs whose top score is below it are left out of
             :attr:`test_vhi_predictions` (the metrics rank every pair).
+        head_lr_mult: the VHI head's learning rate is ``lr x head_lr_mult`` (its own SGD parameter group,
+            same momentum, schedule and warm-up). End to end from scratch the detector's ``lr`` is set for
+            a backbone; the head's streams and fusion layers, trained from random weights on a few hundred
+            pairs, need a larger one.
+        clip_per_group: clip the gradient norm of the detector and of the VHI head separately (each to
+            ``grad_clip_norm``): with one global norm the detector's losses, large at the start, scale the
+            head's gradients down with theirs.
         Other keywords: :class:`VUSLitModule` (optimiser, schedule, VUS evaluator, images).
     """
 
@@ -59,8 +66,12 @@ class VHILitModule(VUSLitModule):
         vhi: Mapping | None = None,
         vhi_evaluator: Mapping | None = None,
         predictions_score_thresh: float = 0.01,
+        head_lr_mult: float = 1.0,
+        clip_per_group: bool = True,
         **kwargs,
     ):
+        if head_lr_mult <= 0:
+            raise ValueError(f"model.head_lr_mult: expected a positive factor, got {head_lr_mult}")
         super().__init__(model=model, **kwargs)
         self.hparams["vhi"] = _plain(vhi) or {}
         self.hparams["vhi_evaluator"] = _plain(vhi_evaluator) or {}
@@ -73,6 +84,21 @@ class VHILitModule(VUSLitModule):
             self.evaluators[stage]["person"] = PersonEvaluator()
         #: Detected pairs of the last test run: ``{image_id, person_box, vehicle_box, interaction, part, score}``.
         self.test_vhi_predictions: list[dict] = []
+
+    # ------------------------------------------------------------------------------------ optimiser
+    def param_groups(self) -> list[dict]:
+        """Two SGD groups: the detector's trainable parameters at ``lr`` (none when it is frozen) and the VHI
+        head's at ``lr x head_lr_mult``."""
+        head = [p for n, p in self.model.named_parameters() if p.requires_grad and not n.startswith("detector.")]
+        detector = [p for p in self.model.detector.parameters() if p.requires_grad]
+        groups = [{"params": detector, "name": "detector"}] if detector else []
+        return [*groups, {"params": head, "name": "vhi_head", "lr": self.hparams.lr * self.hparams.head_lr_mult}]
+
+    def configure_gradient_clipping(self, optimizer, gradient_clip_val=None, gradient_clip_algorithm=None):
+        if gradient_clip_val is not None or not self.hparams.get("grad_clip_norm") or not self.hparams.clip_per_group:
+            return super().configure_gradient_clipping(optimizer, gradient_clip_val, gradient_clip_algorithm)
+        for group in optimizer.param_groups:
+            torch.nn.utils.clip_grad_norm_(group["params"], float(self.hparams.grad_clip_norm))
 
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         super().on_save_checkpoint(checkpoint)
