@@ -7,13 +7,14 @@ import warnings
 
 import pytest
 import torch
+import torch.nn.functional as F
 from torchvision.models.detection import MaskRCNN
 from torchvision.models.detection.backbone_utils import resnet_fpn_backbone
 from torchvision.ops import box_iou
 
 import vusnet.models.roi_heads as roi_heads_module
 from vusnet.models import LOSS_NAMES, VUSMaskRCNN
-from vusnet.models.heads import part_mask_loss
+from vusnet.models.heads import MAX_ROI_JITTER, jittered_copies, part_mask_loss, state_loss
 from vusnet.models.toy import toy_batch
 from vusnet.models.transform import VUSTransform
 
@@ -107,9 +108,9 @@ def test_state_targets_follow_proposals(monkeypatch):
     seen = {}
     original = roi_heads_module.state_loss
 
-    def recording_state_loss(logits, gt_states, mask=None):
+    def recording_state_loss(logits, gt_states, mask=None, **kw):
         seen["gt_states"] = gt_states.detach().clone()
-        return original(logits, gt_states, mask)
+        return original(logits, gt_states, mask, **kw)
 
     def recording_pool(features, rois, image_shapes):
         seen["rois"] = [r.detach().clone() for r in rois]
@@ -151,6 +152,109 @@ def test_part_mask_loss_uses_matched_uncommon_gt_only():
     assert float(weighted) == pytest.approx(6.931, abs=1e-2)  # pos_weight scales positive pixels
     none = part_mask_loss(logits, props, [parts], [labels], [torch.tensor([0, 0])], 2, 1.0)
     assert float(none) == 0.0
+
+
+def test_state_loss_pos_weight_on_a_hand_made_case():
+    """Two RoIs x two items: the set item's cross-entropy is multiplied by pos_weight, closed ones not."""
+    logits = torch.tensor([[0.0, 2.0], [-1.0, 0.0]])
+    gt = torch.tensor([[1.0, 0.0], [0.0, 0.0]])
+    log2, sp2, sp1 = (float(F.softplus(torch.tensor(x))) for x in (0.0, 2.0, -1.0))
+    # Per item: set y=1, logit 0 -> log 2; closed y=0, logit l -> softplus(l).
+    plain = (log2 + sp2 + sp1 + log2) / 4
+    assert float(state_loss(logits, gt)) == pytest.approx(plain, abs=1e-6)
+    assert float(state_loss(logits, gt, pos_weight=4.0)) == pytest.approx((4 * log2 + sp2 + sp1 + log2) / 4, abs=1e-6)
+    # The mask keeps RoI 0 only: (w log 2 + softplus(2)) / 2.
+    keep = torch.tensor([True, False])
+    assert float(state_loss(logits, gt, keep, pos_weight=4.0)) == pytest.approx((4 * log2 + sp2) / 2, abs=1e-6)
+    # All-closed logits (-5 everywhere) on cars with one item set in 12: the weight raises exactly the
+    # set items' term, so all-closed is no longer nearly free.
+    closed = torch.full((4, 12), -5.0)
+    gt12 = torch.zeros(4, 12)
+    gt12[:, 0] = 1
+    ratio = float(state_loss(closed, gt12, pos_weight=11.0)) / float(state_loss(closed, gt12))
+    expected = (11 * float(F.softplus(torch.tensor(5.0))) + 11 * float(F.softplus(torch.tensor(-5.0)))) / (
+        float(F.softplus(torch.tensor(5.0))) + 11 * float(F.softplus(torch.tensor(-5.0)))
+    )
+    assert ratio == pytest.approx(expected, rel=1e-5) and ratio > 9
+    with pytest.raises(ValueError, match="state_pos_weight"):
+        state_loss(logits, gt, pos_weight=0.0)
+
+
+def test_jittered_copies_stay_positive_and_inside_the_image():
+    boxes = torch.tensor([[10.0, 20.0, 110.0, 70.0], [0.0, 0.0, 30.0, 40.0]])
+    torch.manual_seed(3)
+    out = jittered_copies(boxes, 5, MAX_ROI_JITTER, (80, 120))
+    assert out.shape == (10, 4)
+    assert torch.equal(out[0], boxes[0]) and torch.equal(out[5], boxes[1])  # the box itself first
+    iou = box_iou(out, boxes)
+    own = iou[torch.arange(10), torch.arange(10) // 5]
+    assert float(own.min()) >= 0.64 and float(own[1:5].max()) < 1.0  # jittered, yet positive RoIs
+    assert float(out[:, 0::2].min()) >= 0 and float(out[:, 0::2].max()) <= 120
+    assert float(out[:, 1::2].min()) >= 0 and float(out[:, 1::2].max()) <= 80
+    torch.manual_seed(3)
+    assert torch.equal(out, jittered_copies(boxes, 5, MAX_ROI_JITTER, (80, 120)))  # seeded: repeats
+    assert torch.equal(jittered_copies(boxes, 3, 0.0, (80, 120)), boxes.repeat_interleave(3, 0))
+    with pytest.raises(ValueError, match="roi_jitter"):
+        jittered_copies(boxes, 2, 0.3, (80, 120))
+    with pytest.raises(ValueError, match="uncommon_rois"):
+        jittered_copies(boxes, 0, 0.1, (80, 120))
+
+
+def test_uncommon_rois_reach_the_part_and_state_heads(monkeypatch):
+    """With uncommon_rois=4 every image's uncommon car (GT 1 of the toy batch) adds its GT box and three
+    jittered copies to the multi-task branch: L_part and L_state see them with that car's targets."""
+    seen = {}
+    part_original, state_original = roi_heads_module.part_mask_loss, roi_heads_module.state_loss
+
+    def recording_part_loss(logits, proposals, gt_parts, gt_labels, matched_idxs, *args):
+        seen["props"] = [p.detach().clone() for p in proposals]
+        seen["idx"] = [i.clone() for i in matched_idxs]
+        return part_original(logits, proposals, gt_parts, gt_labels, matched_idxs, *args)
+
+    def recording_state_loss(logits, gt_states, mask=None, **kw):
+        seen["gt_states"] = gt_states.clone()
+        return state_original(logits, gt_states, mask, **kw)
+
+    monkeypatch.setattr(roi_heads_module, "part_mask_loss", recording_part_loss)
+    monkeypatch.setattr(roi_heads_module, "state_loss", recording_state_loss)
+    images, targets = tiny_batch()
+    light_model().train()(images, targets)
+    plain_rows = [len(p) for p in seen["props"]]
+
+    model = light_model(uncommon_rois=4).train()
+    model(images, targets)
+    row = 0
+    for props, idx, t in zip(seen["props"], seen["idx"], targets, strict=True):
+        car = t["boxes"][1]  # the transform keeps the 96 x 128 size
+        assert idx[-4:].tolist() == [1, 1, 1, 1]
+        assert torch.equal(props[-4], car)
+        assert float(box_iou(props[-4:], car[None]).min()) >= 0.64
+        assert bool((box_iou(props[:-4], t["boxes"][:2]).max(1).values >= 0.5).all())  # the box sample's
+        # The state targets of those rows are the uncommon car's own vector (item 1 set).
+        assert torch.equal(seen["gt_states"][row + len(props) - 4 : row + len(props)], t["states"][1].expand(4, 12))
+        row += len(props)
+    assert row == len(seen["gt_states"]) and min(plain_rows) > 0
+    with pytest.raises(ValueError, match="uncommon_rois"):
+        light_model(uncommon_rois=-1)
+    with pytest.raises(ValueError, match="roi_jitter"):
+        light_model(uncommon_rois=2, roi_jitter=0.5)
+
+
+def test_part_and_state_loss_weights_scale_their_terms_only():
+    images, targets = tiny_batch()
+    losses = {}
+    for name, kw in (("plain", {}), ("weighted", dict(part_loss_weight=2.0, state_loss_weight=3.0))):
+        model = light_model(**kw).train()  # same initial weights (seed 0)
+        torch.manual_seed(5)  # same RoI sample
+        with torch.no_grad():
+            losses[name] = model(images, targets)
+    plain, weighted = losses["plain"], losses["weighted"]
+    assert float(weighted["loss_part"]) == pytest.approx(2 * float(plain["loss_part"]), rel=1e-5)
+    assert float(weighted["loss_state"]) == pytest.approx(3 * float(plain["loss_state"]), rel=1e-5)
+    for k in ("loss_mask", "loss_classifier", "loss_box_reg", "loss_objectness"):
+        assert float(weighted[k]) == pytest.approx(float(plain[k]), rel=1e-6)
+    with pytest.raises(ValueError, match="part_loss_weight"):
+        light_model(part_loss_weight=-1.0)
 
 
 def test_transform_resizes_part_masks_like_masks_and_pastes_back():

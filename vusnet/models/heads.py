@@ -95,13 +95,58 @@ def part_mask_loss(
     return F.binary_cross_entropy_with_logits(part_logits[keep], target, pos_weight=weight)
 
 
-def state_loss(state_logits: Tensor, gt_states: Tensor, mask: Tensor | None = None) -> Tensor:
+def state_loss(state_logits: Tensor, gt_states: Tensor, mask: Tensor | None = None, pos_weight: float = 1.0) -> Tensor:
     """L_state: mean sigmoid cross-entropy over RoIs and the 12 state items (the paper).
 
     state_logits (P, S), gt_states (P, S) float in {0, 1}; ``mask`` (P,) bool selects the RoIs that count.
+    ``pos_weight``: weight of the set ("on"/"open") items in the cross-entropy, ``-w y log p - (1 - y)
+    log(1 - p)`` per item (1: the paper's plain mean). Most items of most cars are closed, so the plain
+    mean is low for the all-closed output; a weight near (closed items) / (set items) balances the two.
     """
+    if pos_weight <= 0:
+        raise ValueError(f"model.state_pos_weight: expected > 0, got {pos_weight}")
     if mask is not None:
         state_logits, gt_states = state_logits[mask], gt_states[mask]
     if state_logits.numel() == 0:
         return state_logits.sum() * 0
-    return F.binary_cross_entropy_with_logits(state_logits, gt_states.to(state_logits.dtype))
+    weight = None
+    if pos_weight != 1.0:
+        weight = torch.as_tensor(pos_weight, dtype=state_logits.dtype, device=state_logits.device)
+    return F.binary_cross_entropy_with_logits(state_logits, gt_states.to(state_logits.dtype), pos_weight=weight)
+
+
+#: Largest side jitter of :func:`jittered_copies` (fraction of the box's width / height): every copy then
+#: overlaps its box with IoU >= 0.64 (all four sides moved inwards), above the RoI heads' 0.5 threshold.
+MAX_ROI_JITTER = 0.1
+
+
+def jittered_copies(boxes: Tensor, copies: int, jitter: float, image_shape: tuple[int, int]) -> Tensor:
+    """Each box followed by ``copies - 1`` jittered copies, as extra positive RoIs of that box.
+
+    Each side of a copy moves by ``U(-jitter, jitter)`` times the box's width (x sides) or height (y sides),
+    drawn from torch's global generator (seeded runs repeat), then the copy is clipped to the image.
+
+    Args:
+        boxes: (N, 4) xyxy pixels of the resized image.
+        copies: RoIs per box (>= 1; the first is the box itself).
+        jitter: in [0, ``MAX_ROI_JITTER``].
+        image_shape: (H, W) of the resized image.
+
+    Returns:
+        (N * copies, 4), box i's RoIs at rows ``i * copies .. (i + 1) * copies - 1``.
+    """
+    if copies < 1:
+        raise ValueError(f"model.uncommon_rois: expected >= 1 RoIs per car, got {copies}")
+    if not 0.0 <= jitter <= MAX_ROI_JITTER:
+        raise ValueError(f"model.roi_jitter: expected a fraction in [0, {MAX_ROI_JITTER}], got {jitter}")
+    out = boxes.repeat_interleave(copies, dim=0)
+    if len(out) == 0 or copies == 1:
+        return out
+    wh = (boxes[:, 2:] - boxes[:, :2]).repeat(1, 2).repeat_interleave(copies, dim=0)
+    noise = (torch.rand(out.shape, dtype=out.dtype).to(out.device) * 2 - 1) * jitter
+    noise[::copies] = 0  # the first RoI of each box is the box itself
+    out = out + noise * wh
+    h, w = image_shape
+    out[:, 0::2] = out[:, 0::2].clamp(0, w)
+    out[:, 1::2] = out[:, 1::2].clamp(0, h)
+    return out

@@ -23,7 +23,7 @@ from torchvision.models.detection.roi_heads import (
     maskrcnn_loss,
 )
 
-from vusnet.models.heads import gather_per_roi, part_mask_loss, state_loss
+from vusnet.models.heads import gather_per_roi, jittered_copies, part_mask_loss, state_loss
 
 
 class VUSRoIHeads(RoIHeads):
@@ -38,15 +38,25 @@ class VUSRoIHeads(RoIHeads):
             (input: ``state_roi_pool`` 7x7 RoIAlign features, the authors' release).
         state_on: ``all`` (every positive RoI; common cars learn the all-zero vector) or ``uncommon``.
         part_pos_weight: positive-pixel weight of L_part.
+        uncommon_rois: extra RoIs of every uncommon-state GT car in the multi-task (mask) branch: the GT box
+            and ``uncommon_rois - 1`` jittered copies (:func:`~vusnet.models.heads.jittered_copies`) join the
+            box sample's positive RoIs for L_mask, L_part and L_state, so each edited car trains the part and
+            state heads every step whatever the RPN proposes (early in training few proposals overlap a
+            car). 0: only the box sample's positives (torchvision, the paper).
+        roi_jitter: side jitter of those copies, a fraction of the box's width / height (<= 0.1).
+        part_loss_weight, state_loss_weight: factors of L_part and L_state in the returned losses (1: the
+            paper's plain sum of the terms).
+        state_pos_weight: weight of the set items in L_state's cross-entropy (1: the paper).
         person_label: the person class when the heads have a keypoint branch (torchvision's
             ``keypoint_roi_pool / keypoint_head / keypoint_predictor`` keywords): RoIs matched to a person
             train the keypoint branch and are left out of L_state (people have no state vector). None: no
             person class.
 
     Training returns losses ``loss_classifier, loss_box_reg, loss_mask[, loss_part][, loss_state]
-    [, loss_keypoint]``. Inference adds per image ``part_masks`` (n, 1, M, M) probabilities (pasted by the
-    transform), ``states`` (n, num_states) probabilities and, with a keypoint branch, ``keypoints``
-    (n, K, 3) ``x, y, 1`` and ``keypoints_scores`` (n, K) for detections labelled person (zeros for others).
+    [, loss_keypoint]`` (``loss_part`` and ``loss_state`` times their weights). Inference adds per image
+    ``part_masks`` (n, 1, M, M) probabilities (pasted by the transform), ``states`` (n, num_states)
+    probabilities and, with a keypoint branch, ``keypoints`` (n, K, 3) ``x, y, 1`` and ``keypoints_scores``
+    (n, K) for detections labelled person (zeros for others).
     """
 
     def __init__(
@@ -59,6 +69,11 @@ class VUSRoIHeads(RoIHeads):
         state_roi_pool: nn.Module | None = None,
         state_on: str = "all",
         part_pos_weight: float = 10.0,
+        uncommon_rois: int = 0,
+        roi_jitter: float = 0.1,
+        part_loss_weight: float = 1.0,
+        state_loss_weight: float = 1.0,
+        state_pos_weight: float = 1.0,
         uncommon_label: int = 2,
         person_label: int | None = None,
         **kwargs,
@@ -77,6 +92,20 @@ class VUSRoIHeads(RoIHeads):
         self.state_roi_pool = state_roi_pool
         self.state_on = state_on
         self.part_pos_weight = float(part_pos_weight)
+        if uncommon_rois < 0:
+            raise ValueError(f"model.uncommon_rois: expected >= 0, got {uncommon_rois}")
+        for name, value in (("part_loss_weight", part_loss_weight), ("state_loss_weight", state_loss_weight)):
+            if value < 0:
+                raise ValueError(f"model.{name}: expected >= 0, got {value}")
+        if state_pos_weight <= 0:
+            raise ValueError(f"model.state_pos_weight: expected > 0, got {state_pos_weight}")
+        self.uncommon_rois = int(uncommon_rois)
+        self.roi_jitter = float(roi_jitter)
+        if self.uncommon_rois:
+            jittered_copies(torch.zeros(0, 4), self.uncommon_rois, self.roi_jitter, (1, 1))  # validates
+        self.part_loss_weight = float(part_loss_weight)
+        self.state_loss_weight = float(state_loss_weight)
+        self.state_pos_weight = float(state_pos_weight)
         self.uncommon_label = uncommon_label
         self.person_label = person_label
         if self.has_keypoint() and person_label is None:
@@ -107,12 +136,14 @@ class VUSRoIHeads(RoIHeads):
         loss_classifier, loss_box_reg = fastrcnn_loss(class_logits, box_regression, labels, regression_targets)
         losses = {"loss_classifier": loss_classifier, "loss_box_reg": loss_box_reg}
 
-        # Positive RoIs and the GT instance each one is matched to (kept, unlike torchvision's forward).
+        # Positive RoIs and the GT instance each one is matched to (kept, unlike torchvision's forward),
+        # plus the extra RoIs of uncommon-state cars (``uncommon_rois``).
         pos_props, pos_idx = [], []
-        for props, lab, idx in zip(proposals, labels, matched_idxs, strict=True):
+        for props, lab, idx, t, shape in zip(proposals, labels, matched_idxs, targets, image_shapes, strict=True):
             pos = torch.where(lab > 0)[0]
-            pos_props.append(props[pos])
-            pos_idx.append(idx[pos])
+            extra_props, extra_idx = self.uncommon_roi_copies(t["boxes"], t["labels"], shape)
+            pos_props.append(torch.cat([props[pos], extra_props.to(props.dtype)]))
+            pos_idx.append(torch.cat([idx[pos], extra_idx.to(idx.device)]))
 
         mask_features = self.mask_head(self.mask_roi_pool(features, pos_props, image_shapes))
         mask_logits = self.mask_predictor(mask_features)
@@ -130,6 +161,8 @@ class VUSRoIHeads(RoIHeads):
                 self.uncommon_label,
                 self.part_pos_weight,
             )
+            if self.part_loss_weight != 1.0:
+                losses["loss_part"] = losses["loss_part"] * self.part_loss_weight
         if self.state_head is not None:
             logits = self._state_logits(features, pos_props, image_shapes, mask_features)
             gt_states = gather_per_roi([t["states"] for t in targets], pos_idx)
@@ -138,11 +171,23 @@ class VUSRoIHeads(RoIHeads):
                 keep = gather_per_roi(gt_labels, pos_idx) == self.uncommon_label
             elif self.person_label is not None:
                 keep = gather_per_roi(gt_labels, pos_idx) != self.person_label
-            losses["loss_state"] = state_loss(logits, gt_states, keep)
+            losses["loss_state"] = state_loss(logits, gt_states, keep, pos_weight=self.state_pos_weight)
+            if self.state_loss_weight != 1.0:
+                losses["loss_state"] = losses["loss_state"] * self.state_loss_weight
         if self.has_keypoint():
             kp_loss = self._keypoint_loss(features, proposals, labels, matched_idxs, image_shapes, targets)
             losses["loss_keypoint"] = kp_loss
         return losses
+
+    def uncommon_roi_copies(self, gt_boxes: Tensor, gt_labels: Tensor, image_shape) -> tuple[Tensor, Tensor]:
+        """The extra multi-task-branch RoIs of one image: ``uncommon_rois`` per GT car labelled
+        ``uncommon_label`` (:func:`~vusnet.models.heads.jittered_copies`), (R, 4) xyxy pixels, and the GT
+        index of each, (R,) int64. Empty when ``uncommon_rois`` is 0 or the image has no such car."""
+        cars = torch.where(gt_labels == self.uncommon_label)[0]
+        if not self.uncommon_rois or len(cars) == 0:
+            return gt_boxes.new_zeros(0, 4), torch.zeros(0, dtype=torch.int64, device=gt_boxes.device)
+        boxes = jittered_copies(gt_boxes[cars], self.uncommon_rois, self.roi_jitter, tuple(image_shape))
+        return boxes, cars.repeat_interleave(self.uncommon_rois)
 
     def _keypoint_loss(self, features, proposals, labels, matched_idxs, image_shapes, targets) -> Tensor:
         """torchvision's keypoint loss on the RoIs matched to a person (cars' RoIs have no keypoints)."""

@@ -68,6 +68,10 @@ class VUSMaskRCNN(GeneralizedRCNN):
         num_states: length of the state vector (12, ``augment.vocab.STATE_ITEMS``).
         state_on: ``all`` positive RoIs or ``uncommon`` ones only contribute to L_state.
         part_pos_weight: positive-pixel weight of L_part's BCE (10 in the authors' code; 1 = plain mean).
+        uncommon_rois, roi_jitter: RoIs per uncommon-state GT car added to the multi-task branch in training
+            (its box and jittered copies; 0: none, the paper) and their side jitter (``VUSRoIHeads``).
+        part_loss_weight, state_loss_weight: factors of L_part and L_state (1: the paper's plain sum).
+        state_pos_weight: weight of the set items in L_state's cross-entropy (1: the paper).
         person_head: also detect people: the person class (``CATEGORY_PERSON``, 3; ``num_classes`` grows to
             at least 4 and ``keep_labels`` gains it) and a COCO keypoint branch (torchvision's
             ``KeypointRCNNHeads`` + ``KeypointRCNNPredictor`` on 14x14 RoIAlign, ``keypointrcnn_loss``,
@@ -110,6 +114,11 @@ class VUSMaskRCNN(GeneralizedRCNN):
         num_states: int = NUM_STATES,
         state_on: str = "all",
         part_pos_weight: float = 10.0,
+        uncommon_rois: int = 0,
+        roi_jitter: float = 0.1,
+        part_loss_weight: float = 1.0,
+        state_loss_weight: float = 1.0,
+        state_pos_weight: float = 1.0,
         uncommon_label: int = CATEGORY_CAR_UNCOMMON,
         min_size: int = 800,
         max_size: int = 1333,
@@ -190,6 +199,11 @@ class VUSMaskRCNN(GeneralizedRCNN):
             state_roi_pool=state_pool,
             state_on=state_on,
             part_pos_weight=part_pos_weight,
+            uncommon_rois=uncommon_rois,
+            roi_jitter=roi_jitter,
+            part_loss_weight=part_loss_weight,
+            state_loss_weight=state_loss_weight,
+            state_pos_weight=state_pos_weight,
             uncommon_label=uncommon_label,
         )
         transform = VUSTransform(min_size, max_size, list(image_mean), list(image_std))
