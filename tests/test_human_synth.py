@@ -452,6 +452,35 @@ def test_vus_vhi_config_composes():
     assert EditConfig().p_bystander == 0.0  # VUS alone (augment=vus) adds none
 
 
+def test_synthetic_vhi_worlds_hold_bystanders_and_bad_values_are_refused():
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    import vusnet.cli.train  # noqa: F401  (registers ${scaled:...})
+    from datamodules.synthetic.world import WorldSettings
+    from vusnet.config_checks import ConfigError, check_train_config
+    from vusnet.paths import CONF_DIR
+
+    with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
+        cfg = compose("train", overrides=["data=synthetic_vhi", "augment=vus_vhi"])
+        bad = compose("train", overrides=["data=synthetic_vhi", "augment=vus_vhi", "augment.edit.p_bystander=1.5"])
+        bad_world = compose("train", overrides=["data=synthetic_vhi", "data.val_world.bystander_fraction=-0.1"])
+    for key in ("world", "val_world"):
+        s = WorldSettings.from_dict(OmegaConf.to_container(cfg.data[key], resolve=True))
+        assert s.people_fraction > 0 and s.bystander_fraction > 0 and s.max_bystanders >= 1, key
+    check_train_config(cfg)
+    with pytest.raises(ConfigError, match="'augment.edit.p_bystander': expected a probability in"):
+        check_train_config(bad)
+    with pytest.raises(ConfigError, match="'data.val_world.bystander_fraction'"):
+        check_train_config(bad_world)
+    from augment.edit import EditConfig
+
+    with pytest.raises(ValueError, match="EditConfig.p_bystander"):
+        EditConfig(p_bystander=2.0)
+    with pytest.raises(ValueError, match="EditConfig.max_bystanders"):
+        EditConfig(max_bystanders=-1)
+
+
 # ------------------------------------------------------------- synthetic world: people in the test split
 def test_synthetic_test_split_with_people(tmp_path, body):
     import json

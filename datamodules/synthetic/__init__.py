@@ -24,7 +24,9 @@ Output layout (``<out>/``)::
                                    opened_parts {part: angle_deg}, lights [lit state items]; with
                                    people_fraction > 0 also persons (category 3) interacting with truly
                                    opened parts: bbox, RLE segmentation, keypoints (17 x 3 COCO, v = 1
-                                   behind a car), interaction {vehicle: car annotation id, part, label}
+                                   behind a car), interaction {vehicle: car annotation id, part, label};
+                                   with bystander_fraction > 0 also bystanders, persons beside cars with
+                                   bbox, segmentation and keypoints and no interaction
     world.json                     the settings the world was built with
     paired/<pair_id>/              only with paired=true, one folder per pair:
         closed.png                 the scene with every part closed (PNG, lossless, for PSNR/SSIM)
