@@ -192,9 +192,19 @@ BYSTANDER_MOTIONS: dict[str, Motion] = {
     "stand": Motion(
         "stand",
         [
-            Keyframe(0.0, primary_ik=0.0, head_pitch=-3, primary_flex=5, secondary_flex=5),
             Keyframe(
-                1.0, primary_ik=0.0, torso_yaw=10, head_pitch=5, lead_knee=10, primary_elbow=30, secondary_flex=12
+                0.0, primary_ik=0.0, head_pitch=-3, primary_flex=5, secondary_flex=5, primary_abd=3, secondary_abd=3
+            ),
+            Keyframe(
+                1.0,
+                primary_ik=0.0,
+                torso_yaw=10,
+                head_pitch=5,
+                lead_knee=10,
+                primary_elbow=30,
+                secondary_flex=12,
+                primary_abd=3,
+                secondary_abd=3,
             ),
         ],
     ),

@@ -602,6 +602,12 @@ def _footprint_point(box: tuple[float, float, float, float], gap: float, rng: np
     return f0, l0
 
 
+def _penetrates(scene_collider: SceneCollider, points: np.ndarray, tolerance: float) -> bool:
+    R, t, collider, angle = scene_collider
+    collider.set_angle(angle)
+    return bool(collider.penetrating(points @ np.asarray(R).T + t, tolerance).any())
+
+
 def place_bystander(
     body: BodyModel,
     sample_fn,
@@ -667,13 +673,7 @@ def place_bystander(
             rejected["view"] += 1
             continue
         pts = placed.vertices[stride_ids]
-        hit = False
-        for R, t, collider, angle in colliders:
-            collider.set_angle(angle)
-            if collider.penetrating(pts @ np.asarray(R).T + t, cfg.tolerance).any():
-                hit = True
-                break
-        if hit:
+        if any(_penetrates(c, pts, cfg.tolerance) for c in colliders):
             last_reason = "the body penetrates a car"
             rejected["collision"] += 1
             continue
