@@ -178,11 +178,12 @@ def opened_part_points(car: VehicleInScene, stride: int = 4) -> np.ndarray:
     """(N, 3) every ``stride``-th vertex of ``car``'s opened parts at their angles (camera frame, metres)."""
     pts = []
     for part, angle in sorted(car.opened.items()):
-        if car.parts is None or part not in car.parts.parts or car.parts.parts[part].hinge is None:
+        p = car.parts.parts.get(part) if car.parts is not None else None
+        hinge = p.hinge if p is not None else None
+        if p is None or hinge is None:
             continue
-        p = car.parts.parts[part]
         vid = np.unique(np.asarray(car.faces)[p.faces])[::stride]
-        moved = rotate_about_hinge(np.asarray(car.vertices)[vid], p.hinge.origin, p.hinge.direction, angle)
+        moved = rotate_about_hinge(np.asarray(car.vertices)[vid], hinge.origin, hinge.direction, angle)
         pts.append(moved @ np.asarray(car.R_g).T + car.t_g)
     return np.concatenate(pts) if pts else np.zeros((0, 3))
 
