@@ -78,7 +78,8 @@ def select_data(cfg: DictConfig, overrides: list[str]) -> str:
     if not OmegaConf.is_dict(run) or not OmegaConf.is_dict(run.get("data")):
         raise SystemExit(f"{config}: no data config in this run config; pass data=NAME")
     OmegaConf.set_struct(run, False)
-    run.paths = cfg.paths
+    if cfg.get("paths") is not None:  # this machine's folders (the world cache) instead of the run's
+        run.paths = cfg.paths
     OmegaConf.set_struct(run, True)  # as in composition: a new key needs "+" (a misspelt one is refused)
     try:
         ConfigLoaderImpl._apply_overrides_to_config(OverridesParser.create().parse_overrides(keys), run)
