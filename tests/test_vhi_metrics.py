@@ -232,3 +232,27 @@ def test_person_evaluator():
     ev.process([exact], [no_person])
     m = ev.evaluate()
     assert math.isnan(m["person_bbox_map"]) and math.isnan(m["kp_map"])
+
+
+def test_chance_floor_is_the_expected_ap_of_random_scores():
+    # One GT get_in pair and 4 predicted pairs of which one overlaps it: with random scores the true pair's
+    # rank r is uniform on 1..4 and AP = 1 / r, so the expected mAP (get_in is the only class with GT) is
+    # (1 + 1/2 + 1/3 + 1/4) / 4.
+    far = [[100.0 + 20 * k, 0.0, 110.0 + 20 * k, 10.0] for k in range(3)]
+    pairs = [(PERSON, VEHICLE, {GET_IN: 0.9}, DOOR_FL)] + [(f, VEHICLE, {GET_IN: 0.1}, DOOR_FL) for f in far]
+    images = [(pairs, [(PERSON, VEHICLE, GET_IN, DOOR_FL)])]
+    ev = VHIEvaluator(chance_draws=2000)
+    ev.process([pred(images[0][0])], [gt(images[0][1])])
+    m = ev.evaluate()
+    assert m["vhi_det_map"] == 1.0  # the learned score ranks the true pair first
+    assert m["vhi_det_map_chance"] == pytest.approx((1 + 1 / 2 + 1 / 3 + 1 / 4) / 4, abs=0.02)
+    # The floor depends on the pairs, not on their scores: the same pairs scored the other way round.
+    worse = [(p[0], p[1], {GET_IN: 1.0 - p[2][GET_IN]}, p[3]) for p in pairs]
+    ev2 = VHIEvaluator(chance_draws=2000)
+    ev2.process([pred(worse)], [gt(images[0][1])])
+    m2 = ev2.evaluate()
+    assert m2["vhi_det_map"] == pytest.approx(0.25) and m2["vhi_det_map_chance"] == m["vhi_det_map_chance"]
+    # No draws: not computed.
+    ev0 = VHIEvaluator(chance_draws=0)
+    ev0.process([pred(pairs)], [gt(images[0][1])])
+    assert math.isnan(ev0.evaluate()["vhi_det_map_chance"])

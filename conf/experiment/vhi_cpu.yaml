@@ -16,6 +16,12 @@ data:
   val_world: {num_test_images: 12}
 model:
   warmup_iters: 20              # vus_cpu's 100 would cover most of the ~135 steps of this run
+  head_lr_mult: 10              # the VHI head's SGD group at 10 x lr (its own gradient clip): from random
+                                # weights in ~135 steps, at the detector's lr its losses barely moved
+  model:
+    box_batch_size_per_image: 64          # RoIs per image of the box, mask, keypoint and multi-task heads
+    keypoint_layers: [128, 128, 128, 128]
+    box_detections_per_img: 50            # the kept detections paired and scored at evaluation
 trainer:
   max_epochs: 3
 optimized_metric: val/vhi_gt_det_map

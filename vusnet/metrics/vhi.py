@@ -16,7 +16,9 @@ Metrics (flat keys, ``<prefix>`` = ``vhi`` for detected boxes, ``vhi_gt`` for pa
   false positive. AP is the all-point interpolated area under precision-recall (VOC 2010+);
   ``<prefix>_det_map_11pt`` uses the 11-point interpolation (VOC 2007). The mean runs over the classes with
   GT in the split (a class with GT but no detections has AP 0; a class without GT is NaN and left out).
-  Per class: ``<prefix>_det_ap_<label>``, ``<prefix>_det_ap11_<label>``.
+  Per class: ``<prefix>_det_ap_<label>``, ``<prefix>_det_ap11_<label>``. ``<prefix>_det_map_chance``: the
+  mAP of the same pairs scored by uniform random numbers (mean of ``chance_draws`` seeded draws), the floor
+  a learned score must beat: it depends on how many pairs per GT interaction the split holds.
 - ``<prefix>_desc_map``: the same rule with description classes ``(interaction, part)``: a pair predicted
   with part p is a detection of class ``(c, p)`` with score ``scores[:, c]``; GT class is the record's
   ``(label, part)``. Mean over the description classes with GT (``<prefix>_desc_map_11pt`` likewise).
@@ -121,6 +123,14 @@ def match_detections(
     return tp
 
 
+def _finite_mean(aps: list[tuple[float, float]]) -> tuple[float, float]:
+    """Mean AP and mean 11-point AP over the classes that have GT (finite AP); NaN when none has."""
+    kept = [a for a in aps if np.isfinite(a[0])]
+    if not kept:
+        return float("nan"), float("nan")
+    return float(np.mean([a[0] for a in kept])), float(np.mean([a[1] for a in kept]))
+
+
 class VHIEvaluator:
     """VHI detection mAP, description mAP and description match rate (see the module docstring).
 
@@ -129,6 +139,8 @@ class VHIEvaluator:
         parts: part names (index space of predicted and GT ``parts``), default ``MOVABLE_PARTS``.
         iou_thresh: pair overlap of a true positive (0.5, HICO-DET).
         prefix: key prefix (``vhi`` detected boxes, ``vhi_gt`` GT boxes).
+        chance_draws: draws of random scores averaged in ``<prefix>_det_map_chance``, the mAP that scoring the
+            same pairs at random gets (the floor a learned score must beat; 0: not computed, NaN).
 
     ``process(preds, gts)``: per image a prediction dict of :data:`PRED_KEYS` and a GT dict of
     :data:`GT_KEYS` (tensors or arrays; an image without pairs has zero-length arrays).
@@ -140,8 +152,10 @@ class VHIEvaluator:
         parts: Sequence[str] = MOVABLE_PARTS,
         iou_thresh: float = 0.5,
         prefix: str = "vhi",
+        chance_draws: int = 16,
     ):
         self.labels = tuple(labels)
+        self.chance_draws = int(chance_draws)
         self.parts = tuple(parts)
         self.iou_thresh = float(iou_thresh)
         self.prefix = prefix
@@ -181,13 +195,14 @@ class VHIEvaluator:
 
     # ------------------------------------------------------------------------------------- evaluate
     def _class_ap(self, det_of, gt_of, overlaps: list[np.ndarray]) -> tuple[float, float]:
-        """(AP, 11-point AP) of one class; NaN without GT. ``det_of(image)`` -> ((P,) bool: the pairs that are
-        detections of the class, (P,) their scores); ``gt_of(image)`` -> (G,) bool: the GT pairs of the class."""
+        """(AP, 11-point AP) of one class; NaN without GT. ``det_of(image, index)`` -> ((P,) bool: the pairs that
+        are detections of the class, (P,) their scores); ``gt_of(image, index)`` -> (G,) bool: the GT pairs of
+        the class."""
         scores, image_index, ov, num_gt = [], [], [], []
         for i, (im, pair_ov) in enumerate(zip(self.images, overlaps, strict=True)):
-            gsel = gt_of(im)
+            gsel = gt_of(im, i)
             num_gt.append(int(gsel.sum()))
-            dsel, dscore = det_of(im)
+            dsel, dscore = det_of(im, i)
             for k in np.where(dsel)[0]:
                 scores.append(dscore[k])
                 image_index.append(i)
@@ -198,6 +213,17 @@ class VHIEvaluator:
         tp = match_detections(np.asarray(scores), np.asarray(image_index, np.int64), ov, num_gt, self.iou_thresh)
         return average_precision(tp, npos)
 
+    def _det_aps(self, scores: list[np.ndarray], overlaps: list[np.ndarray]) -> list[tuple[float, float]]:
+        """(AP, 11-point AP) per interaction class of the pairs scored ``scores`` (per image (P, C))."""
+        return [
+            self._class_ap(
+                lambda im, i, c=c: (np.ones(len(scores[i]), bool), scores[i][:, c]),
+                lambda im, i, c=c: im["g_labels"] == c,
+                overlaps,
+            )
+            for c in range(len(self.labels))
+        ]
+
     def evaluate(self) -> dict[str, float]:
         """Flat metric dict (see the module docstring); NaN where a metric has no GT."""
         pre = self.prefix
@@ -206,27 +232,25 @@ class VHIEvaluator:
             pair_overlap(im["p_person"], im["p_vehicle"], im["g_person"], im["g_vehicle"]) for im in self.images
         ]
         # Detection: one class per interaction.
-        aps, aps11 = [], []
-        for c, name in enumerate(self.labels):
-            ap, ap11 = self._class_ap(
-                lambda im, c=c: (np.ones(len(im["p_scores"]), bool), im["p_scores"][:, c]),
-                lambda im, c=c: im["g_labels"] == c,
-                overlaps,
-            )
+        per_class = self._det_aps([im["p_scores"] for im in self.images], overlaps)
+        for name, (ap, ap11) in zip(self.labels, per_class, strict=True):
             out[f"{pre}_det_ap_{name}"], out[f"{pre}_det_ap11_{name}"] = ap, ap11
-            if np.isfinite(ap):
-                aps.append(ap)
-                aps11.append(ap11)
-        out[f"{pre}_det_map"] = float(np.mean(aps)) if aps else float("nan")
-        out[f"{pre}_det_map_11pt"] = float(np.mean(aps11)) if aps11 else float("nan")
+        out[f"{pre}_det_map"], out[f"{pre}_det_map_11pt"] = _finite_mean(per_class)
+        # Its chance floor: the same pairs, each class scored by independent uniform random numbers.
+        rng = np.random.default_rng(0)
+        draws = [
+            _finite_mean(self._det_aps([rng.random(im["p_scores"].shape) for im in self.images], overlaps))[0]
+            for _ in range(self.chance_draws)
+        ]
+        out[f"{pre}_det_map_chance"] = float(np.mean(draws)) if draws else float("nan")
         # Description: one class per (interaction, part) with GT.
         gt_classes = (zip(im["g_labels"].tolist(), im["g_parts"].tolist(), strict=True) for im in self.images)
         desc = sorted({pair for pairs in gt_classes for pair in pairs})
         daps, daps11 = [], []
         for c, part in desc:
             ap, ap11 = self._class_ap(
-                lambda im, c=c, part=part: (im["p_parts"] == part, im["p_scores"][:, c]),
-                lambda im, c=c, part=part: (im["g_labels"] == c) & (im["g_parts"] == part),
+                lambda im, i, c=c, part=part: (im["p_parts"] == part, im["p_scores"][:, c]),
+                lambda im, i, c=c, part=part: (im["g_labels"] == c) & (im["g_parts"] == part),
                 overlaps,
             )
             daps.append(ap)
