@@ -53,9 +53,11 @@ TABLES = {
     "ablation": _MAP_COLUMNS + _VHI_COLUMNS,
     "vhi": [
         ("VHI Detection (mAP)", "test/vhi_det_map"),
+        ("VHI Detection, random scores", "test/vhi_det_map_chance"),
         ("VHI Description (mAP)", "test/vhi_desc_map"),
         ("VHI Description (match)", "test/vhi_desc_match"),
         ("VHI Detection, GT boxes (mAP)", "test/vhi_gt_det_map"),
+        ("VHI Detection, GT boxes, random scores", "test/vhi_gt_det_map_chance"),
         ("VHI Description, GT boxes (mAP)", "test/vhi_gt_desc_map"),
         ("Person (box mAP)", "test/person_bbox_map"),
         ("Person (keypoint mAP)", "test/kp_map"),
