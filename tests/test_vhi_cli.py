@@ -369,7 +369,8 @@ def test_resume_of_a_vhi_run_from_its_epoch_end_goes_on(vhi_run, tmp_path):
     assert step == 2
     if json.loads((run / "status.json").read_text()).get("global_step") == step:
         pytest.xfail(
-            "known fault: resume= from an epoch-end checkpoint trains no batch in the next epoch "
-            "(the fit stops with max_epochs reached at the checkpoint's step)"
+            "known fault: a fit that max_steps stopped at an epoch's end, resumed from its epoch checkpoint "
+            "(the newest: saved at validation end, after last.ckpt), trains no batch in the next epoch and stops "
+            "with max_epochs reached (Lightning 2.6.6's loop counters; last.ckpt of the same step resumes well)"
         )
     _assert_went_on(run, step, head, 3)
