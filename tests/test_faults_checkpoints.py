@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import time
 from pathlib import Path
 
@@ -205,3 +206,19 @@ def test_status_json_on_a_full_disk_keeps_the_previous_status(tmp_path):
     (cut / "status.json").write_text('{"status": "running", "pid": 1' + " " * 4000)  # cut at 4096 bytes
     write_status(cut, "interrupted")
     assert json.loads((cut / "status.json").read_text())["status"] == "interrupted"
+
+
+def test_newest_resumable_takes_last_ckpt_of_the_same_step(tmp_path):
+    # An epoch checkpoint written after last.ckpt at the same step (validation end after the step save):
+    # last.ckpt is resumed. At a later step the epoch checkpoint wins as the newest.
+    ckpt_dir = tmp_path / "checkpoints"
+    toy_fit(ckpt_dir, max_steps=2)
+    shutil.copy(ckpt_dir / "last.ckpt", ckpt_dir / "epoch000.ckpt")
+    old = time.time() - 100
+    os.utime(ckpt_dir / "last.ckpt", (old, old))
+    assert newest_resumable(ckpt_dir) == (ckpt_dir / "last.ckpt", [])
+    toy_fit(ckpt_dir, max_steps=3)  # last.ckpt now at step 3
+    os.replace(ckpt_dir / "last.ckpt", ckpt_dir / "epoch001.ckpt")
+    shutil.copy(ckpt_dir / "epoch000.ckpt", ckpt_dir / "last.ckpt")  # step 2
+    os.utime(ckpt_dir / "last.ckpt", (old, old))
+    assert newest_resumable(ckpt_dir) == (ckpt_dir / "epoch001.ckpt", [])

@@ -361,16 +361,16 @@ def test_resume_of_a_vhi_run_stopped_mid_epoch(vhi_run, tmp_path):
 @pytest.mark.slow
 def test_resume_of_a_vhi_run_from_its_epoch_end_goes_on(vhi_run, tmp_path):
     """The shared run ended with its epoch: its newest checkpoint is ``epoch000.ckpt`` (saved at validation
-    end, after ``last.ckpt``), resumed for one more step in a second epoch."""
+    end, after ``last.ckpt`` of the same step); the run resumes from ``last.ckpt``
+    (:func:`vusnet.checkpoints.newest_resumable`) and trains one more step in a second epoch."""
     shared, env = vhi_run
     run = tmp_path / "run"
     shutil.copytree(shared, run)  # resumed in place: a copy (modification times kept), the shared run stays
+    from vusnet.checkpoints import newest_resumable
+
+    ckpts = run / "checkpoints"
+    assert (ckpts / "epoch000.ckpt").stat().st_mtime > (ckpts / "last.ckpt").stat().st_mtime
+    assert newest_resumable(ckpts)[0] == ckpts / "last.ckpt"
     step, head = _resume(run, env, tmp_path, 3, "trainer.max_epochs=2", "++run_test=false")
     assert step == 2
-    if json.loads((run / "status.json").read_text()).get("global_step") == step:
-        pytest.xfail(
-            "known fault: a fit that max_steps stopped at an epoch's end, resumed from its epoch checkpoint "
-            "(the newest: saved at validation end, after last.ckpt), trains no batch in the next epoch and stops "
-            "with max_epochs reached (Lightning 2.6.6's loop counters; last.ckpt of the same step resumes well)"
-        )
     _assert_went_on(run, step, head, 3)

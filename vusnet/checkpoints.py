@@ -149,17 +149,28 @@ def save_weights(checkpoint_or_state: dict[str, Any], path: str | Path) -> None:
 def newest_resumable(ckpt_dir: str | Path) -> tuple[Path | None, list[tuple[Path, str]]]:
     """The newest checkpoint in ``ckpt_dir`` that loads and holds a training state (:data:`RESUME_KEYS`),
     and the ``(path, reason)`` of every newer one skipped. Newest = latest modification time, ``last.ckpt``
-    first on a tie. Returns ``(None, skipped)`` when none can be resumed."""
+    first on a tie; an older ``last.ckpt`` of the same ``global_step`` is taken instead of the newest (an
+    epoch checkpoint is written at the end of validation, after the step checkpoint of the epoch's last
+    step; when ``max_steps`` stopped the fit there, Lightning resumed from the epoch checkpoint enters no
+    further epoch and trains nothing, from ``last.ckpt`` it goes on). Returns ``(None, skipped)`` when none
+    can be resumed."""
     ckpt_dir = Path(ckpt_dir)
     files = [p for p in ckpt_dir.glob("*.ckpt") if p.is_file() and TMP_TAG not in p.name]
     files.sort(key=lambda p: (p.stat().st_mtime, p.name == "last.ckpt"), reverse=True)
     skipped: list[tuple[Path, str]] = []
-    for p in files:
+    for i, p in enumerate(files):
         try:
-            read_checkpoint(p, require=RESUME_KEYS)
+            step = read_checkpoint(p, require=RESUME_KEYS).get("global_step")
         except CheckpointError as exc:
             skipped.append((p, exc.reason))
             continue
+        last = ckpt_dir / "last.ckpt"
+        if last in files[i + 1 :]:
+            try:
+                if read_checkpoint(last, require=RESUME_KEYS).get("global_step") == step:
+                    return last, skipped
+            except CheckpointError:
+                pass  # older than the chosen one: not a skipped newer checkpoint
         return p, skipped
     return None, skipped
 

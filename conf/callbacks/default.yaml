@@ -8,6 +8,9 @@ step_checkpoint:
   every_n_train_steps: 50
   save_top_k: 0
   save_last: true
+  # Always last.ckpt (written atomically): with the counter, a resumed run whose restored callback state
+  # names another last.ckpt (a moved or copied run folder) wrote last-v1.ckpt beside the old one.
+  enable_version_counter: false
 epoch_checkpoint:
   _target_: lightning.pytorch.callbacks.ModelCheckpoint
   dirpath: ${paths.output_dir}/checkpoints
