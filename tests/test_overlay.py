@@ -137,3 +137,16 @@ def test_augment_preview_draws_edited_cars_and_people():
     )
     np.testing.assert_array_equal(out, ref)
     assert draw_labels(image, [common]).tolist() == image.tolist()  # common cars are not drawn
+    # A bystander (no interaction record) is captioned as such.
+    bystander = SimpleNamespace(bbox=[50, 40, 25, 15], mask=other, keypoints=kp, label=None, part=None)
+    ref = draw_instances(
+        image,
+        [[50, 40, 75, 55]],
+        [CATEGORY_PERSON],
+        masks=[other],
+        part_masks=[np.zeros_like(part)],
+        states=np.zeros((1, NUM_STATES)),
+        keypoints=[kp],
+        captions=["bystander"],
+    )
+    np.testing.assert_array_equal(draw_labels(image, [common], [bystander]), ref)

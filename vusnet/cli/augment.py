@@ -43,7 +43,7 @@ def draw_labels(image: np.ndarray, labels, people=()) -> np.ndarray:
         part_masks=[lab.part_mask for lab in cars] + [empty] * len(people),
         states=np.array([lab.states for lab in cars] + [no_states] * len(people)).reshape(n, NUM_STATES),
         keypoints=[None] * len(cars) + [p.keypoints for p in people],
-        captions=[""] * len(cars) + [f"{p.label} ({p.part})" for p in people],
+        captions=[""] * len(cars) + ["bystander" if p.label is None else f"{p.label} ({p.part})" for p in people],
     )
 
 
