@@ -45,6 +45,23 @@ def test_configs_compose(name):
         assert (cfg.model.min_size, cfg.model.max_size) == (800, 1333)
 
 
+def test_head_balance_options_are_off_in_the_model_configs():
+    """The extra uncommon-car RoIs and the loss weights are opt-in (``model.model.uncommon_rois=4`` ...): the
+    paper's configs and the CPU default keep torchvision's sampling and the plain sum (the class defaults)."""
+    import inspect
+
+    from vusnet.models import VUSMaskRCNN
+
+    defaults = {k: v.default for k, v in inspect.signature(VUSMaskRCNN).parameters.items()}
+    keys = ("uncommon_rois", "part_loss_weight", "state_loss_weight", "state_pos_weight")
+    assert [defaults[k] for k in keys] == [0, 1.0, 1.0, 1.0]
+    for name in ("vus", "vus_light", "vus_cpu"):
+        cfg = compose_model(name).model
+        assert [cfg.get(k, defaults[k]) for k in keys] == [0, 1.0, 1.0, 1.0], name
+    on = compose_model("vus_cpu", ["+model.model.uncommon_rois=4", "+model.model.state_pos_weight=4.0"]).model
+    assert (on.uncommon_rois, on.state_pos_weight) == (4, 4.0)
+
+
 def _loader(n_batches: int):
     images, targets = toy_batch(2 * n_batches)
     data = list(zip(images, targets, strict=True))
