@@ -222,3 +222,19 @@ def test_newest_resumable_takes_last_ckpt_of_the_same_step(tmp_path):
     shutil.copy(ckpt_dir / "epoch000.ckpt", ckpt_dir / "last.ckpt")  # step 2
     os.utime(ckpt_dir / "last.ckpt", (old, old))
     assert newest_resumable(ckpt_dir) == (ckpt_dir / "epoch001.ckpt", [])
+
+
+def test_the_test_split_is_evaluated_on_the_best_checkpoint_not_the_newest_epoch():
+    from types import SimpleNamespace
+
+    from vusnet.cli.train import best_checkpoint_path
+
+    step = SimpleNamespace(monitor=None, best_model_path="")
+    epochs = SimpleNamespace(monitor="epoch", best_model_path="run/checkpoints/epoch002.ckpt")
+    best = SimpleNamespace(monitor="val/segm_map", best_model_path="run/checkpoints/best.ckpt")
+    assert best_checkpoint_path([step, epochs, best], "val/segm_map") == "run/checkpoints/best.ckpt"
+    # No checkpoint by the optimised metric (none saved yet, or no such callback): the fit's end weights.
+    unsaved = SimpleNamespace(monitor="val/segm_map", best_model_path="")
+    assert best_checkpoint_path([step, epochs, unsaved], "val/segm_map") == ""
+    assert best_checkpoint_path([step, epochs], "val/segm_map") == ""
+    assert best_checkpoint_path([step, epochs, best], None) == ""

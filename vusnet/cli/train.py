@@ -166,6 +166,16 @@ def _flat_metrics(metrics: dict) -> dict[str, float]:
     return out
 
 
+def best_checkpoint_path(callbacks: list, optimized_metric: str | None) -> str:
+    """The checkpoint the test split is evaluated on: the one a ``ModelCheckpoint`` monitoring
+    ``optimized_metric`` kept (``best.ckpt``), or "" when none did (then the weights at the end of the fit).
+    The epoch checkpoints also have a monitor (``epoch``: the newest N are kept) and are not the best."""
+    for c in callbacks:
+        if optimized_metric and getattr(c, "monitor", None) == optimized_metric and getattr(c, "best_model_path", ""):
+            return str(c.best_model_path)
+    return ""
+
+
 def train(cfg: DictConfig) -> dict[str, float]:
     """Fit, optionally test, write ``metrics.json`` in the run folder; return the metrics."""
     import lightning as L
@@ -226,7 +236,11 @@ def train(cfg: DictConfig) -> dict[str, float]:
         reset_deferral()
     metrics = _flat_metrics(trainer.callback_metrics)
     if cfg.get("run_test", True) and datamodule.factories.get("test") is not None:
-        best = next((c.best_model_path for c in callbacks if getattr(c, "monitor", None) and c.best_model_path), "")
+        best = best_checkpoint_path(callbacks, cfg.get("optimized_metric"))
+        if not best:
+            log.warning(
+                "test: no checkpoint by %s; testing the weights at the end of the fit", cfg.get("optimized_metric")
+            )
         test_metrics = trainer.test(model, datamodule=datamodule, ckpt_path=best or None)
         for d in test_metrics:
             metrics.update(_flat_metrics(d))
