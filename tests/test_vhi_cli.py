@@ -374,3 +374,19 @@ def test_resume_of_a_vhi_run_from_its_epoch_end_goes_on(vhi_run, tmp_path):
     step, head = _resume(run, env, tmp_path, 3, "trainer.max_epochs=2", "++run_test=false")
     assert step == 2
     _assert_went_on(run, step, head, 3)
+
+
+def test_prediction_json_gives_person_instances_their_keypoints():
+    pred = {
+        "boxes": torch.tensor([[0.0, 0.0, 10.0, 20.0], [5.0, 5.0, 40.0, 30.0]]),
+        "labels": torch.tensor([3, 1]),
+        "scores": torch.tensor([0.9, 0.8]),
+        "keypoints": torch.stack([torch.tensor([[1.234, 2.0, 1.0]] * 17), torch.zeros(17, 3)]),
+        "keypoints_scores": torch.stack([torch.linspace(0, 1.6, 17), torch.zeros(17)]),
+    }
+    person, car = prediction_json(pred, 0.0)
+    assert person["keypoints"] == [1.23, 2.0, 1.0] * 17 and len(person["keypoint_scores"]) == 17
+    assert person["keypoint_scores"][-1] == pytest.approx(1.6)
+    assert "keypoints" not in car and "keypoint_scores" not in car  # a car has none
+    del pred["keypoints"], pred["keypoints_scores"]
+    assert "keypoints" not in prediction_json(pred, 0.0)[0]  # a VUS network's person-less output

@@ -22,7 +22,9 @@ pair whose top score is >= ``pair_thresh``, captioned with its interaction and p
 best first, as in ``vusnet-eval``'s ``vhi_predictions.json`` (:func:`vusnet.models.vhi.describe_pairs`):
 ``{person_box, vehicle_box, interaction, part, score, person, vehicle, text}``, boxes ``[x0, y0, x1, y1]``
 pixels of the (resized) input, ``person``/``vehicle`` the indices of the paired boxes among the network's
-detections (the numbers in ``text``, e.g. "person 2 get_out door_fl of vehicle 5").
+detections (the numbers in ``text``, e.g. "person 2 get_out door_fl of vehicle 5"). Its person instances
+carry ``keypoints`` (COCO's result layout: ``x, y, v`` for each of the 17 keypoints, flat) and
+``keypoint_scores``.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ import hydra
 import numpy as np
 from omegaconf import DictConfig
 
-from augment.vocab import CATEGORIES, STATE_ITEMS
+from augment.vocab import CATEGORIES, CATEGORY_PERSON, STATE_ITEMS
 from vusnet.paths import CONF_DIR
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp")
@@ -152,6 +154,11 @@ def prediction_json(pred: dict, score_thresh: float) -> list[dict]:
             d["mask"] = encode_mask(np.asarray(pred["masks"][i]).reshape(pred["masks"].shape[-2:]) > 0.5)
         if "part_masks" in pred:
             d["part_mask"] = encode_mask(np.asarray(pred["part_masks"][i]).reshape(pred["part_masks"].shape[-2:]) > 0.5)
+        if "keypoints" in pred and d["label"] == CATEGORY_PERSON:
+            # COCO's result layout: x, y, v for each of the 17 keypoints, and the keypoint head's scores.
+            d["keypoints"] = [round(float(v), 2) for v in np.asarray(pred["keypoints"][i]).reshape(-1)]
+            if "keypoints_scores" in pred:
+                d["keypoint_scores"] = [round(float(v), 4) for v in np.asarray(pred["keypoints_scores"][i])]
         out.append(d)
     return out
 
