@@ -288,7 +288,7 @@ def add_bystander(
     """
     cfg = config or HumanConfig()
     body = body or load_body_model(cfg.asset)
-    if car.parts is None or not {"front", "left", "up"} <= set(car.parts.frame):
+    if not _has_frame(car.parts):
         raise ValueError(f"car {car.name!r}: a bystander needs the part annotation's frame (front, left, up)")
     options = sorted(BYSTANDER_MOTIONS)
     if motion is None:
@@ -486,6 +486,11 @@ def _ground_point(res: HumanResult, car: VehicleInScene) -> np.ndarray:
     return np.asarray(car.R_g) @ res.placement.body_to_model[1] + np.asarray(car.t_g)
 
 
+def _has_frame(parts: PartAnnotation | None) -> bool:
+    """The part annotation gives the car's frame (front, left, up): a bystander can be placed beside it."""
+    return parts is not None and {"front", "left", "up"} <= set(parts.frame)
+
+
 def bystander_anchors(cars: list, K: np.ndarray, size: tuple[int, int], config: HumanConfig) -> list[int]:
     """Indices of the scene cars a bystander may stand beside: with a part annotation frame, their origin
     ``config.bystander_depth`` ahead of the camera and projecting into the ``(H, W)`` image."""
@@ -495,7 +500,7 @@ def bystander_anchors(cars: list, K: np.ndarray, size: tuple[int, int], config: 
     lo, hi = config.bystander_depth
     out = []
     for i, car in enumerate(cars):
-        if car.parts is None or not {"front", "left", "up"} <= set(car.parts.frame):
+        if not _has_frame(car.parts):
             continue
         _, t = pose_to_rt(car.pose)
         if not lo <= t[2] <= hi:
@@ -542,7 +547,6 @@ def add_people(
     Returns:
         the interacting people (in car order), then the bystanders (``PersonLabel.bystander``).
     """
-    from augment.human.placement import PlacementError
 
     opened: dict[int, dict[str, float]] = {}
     by_car: dict[int, list[tuple[str, float]]] = {}
@@ -561,19 +565,19 @@ def add_people(
     for i in _people_cars(by_car, p_human, max_people, rng) if want_people else []:
         part, angle = by_car[i][int(rng.integers(len(by_car[i])))]
         vehicle = scene_vehicle(cars, i, opened.get(i, {}))
-        try:
-            res = add_human(
-                image, state.depth, K, vehicle, part, angle, env, rng, cfg, body=body, inplace=True
-            )  # the person, the case and the contact shadow; their depth
-        except PlacementError:
-            if stats is not None:
-                stats["people_failed"] += 1
-            continue
-        state.mesh_id[res.person_mask | res.object_mask] = -1
-        people.append(_person_label(i, res))
-        grounds.append(_ground_point(res, vehicle))
-        if stats is not None:
-            stats["people"] += 1
+        label = _place_person(  # the person, the case and the contact shadow; their depth
+            lambda v=vehicle, part=part, angle=angle: add_human(
+                image, state.depth, K, v, part, angle, env, rng, cfg, body=body, inplace=True
+            ),
+            i,
+            vehicle,
+            state,
+            grounds,
+            stats,
+            "people",
+        )
+        if label is not None:
+            people.append(label)
     if want_bystanders and rng.random() < p_bystander:
         people += _add_bystanders(image, state, K, cars, opened, env, rng, cfg, body, max_bystanders, grounds, stats)
     # A later person may hide an earlier one: keep each mask to the pixels it still owns.
@@ -600,7 +604,6 @@ def _add_bystanders(
 ) -> list[PersonLabel]:
     """1..``max_bystanders`` bystanders beside distinct anchor cars (see :func:`add_people`); ``grounds``
     (camera-frame ground points of the people so far) grows with each one placed."""
-    from augment.human.placement import PlacementError
 
     count = int(rng.integers(1, max_bystanders + 1))
     anchors = bystander_anchors(cars, K, state.depth.shape, cfg)
@@ -611,8 +614,8 @@ def _add_bystanders(
     out = []
     for i in chosen:
         car = vehicles[i]
-        try:
-            res = add_bystander(
+        label = _place_person(
+            lambda car=car: add_bystander(
                 image,
                 state.depth,
                 K,
@@ -624,17 +627,37 @@ def _add_bystanders(
                 avoid=np.asarray(grounds).reshape(-1, 3),
                 body=body,
                 inplace=True,
-            )
-        except PlacementError:
-            if stats is not None:
-                stats["bystanders_failed"] += 1
-            continue
-        state.mesh_id[res.person_mask | res.object_mask] = -1
-        out.append(_person_label(i, res))
-        grounds.append(_ground_point(res, car))
-        if stats is not None:
-            stats["bystanders"] += 1
+            ),
+            i,
+            car,
+            state,
+            grounds,
+            stats,
+            "bystanders",
+        )
+        if label is not None:
+            out.append(label)
     return out
+
+
+def _place_person(place, i: int, car: VehicleInScene, state, grounds: list, stats, kind: str) -> PersonLabel | None:
+    """Run ``place()`` (:func:`add_human` or :func:`add_bystander`, drawing into the image beside scene car
+    ``i``). Placed: the person's pixels leave ``state``'s car ids (later people are not occluded by it as
+    by a car), its ground point joins ``grounds``, ``stats[kind]`` counts it and its label is returned.
+    No placement passed: ``stats[kind + "_failed"]`` counts it and None is returned."""
+    from augment.human.placement import PlacementError
+
+    try:
+        res = place()
+    except PlacementError:
+        if stats is not None:
+            stats[f"{kind}_failed"] += 1
+        return None
+    state.mesh_id[res.person_mask | res.object_mask] = -1
+    grounds.append(_ground_point(res, car))
+    if stats is not None:
+        stats[kind] += 1
+    return _person_label(i, res)
 
 
 def nearby_vehicles(car: VehicleInScene, vehicles: list[VehicleInScene], reach: float) -> list[VehicleInScene]:
