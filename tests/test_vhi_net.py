@@ -78,6 +78,29 @@ def test_losses_by_name_in_every_stage(frozen, source):
         assert any(g is not None and g.abs().sum() > 0 for g in detector_grads)
 
 
+def test_late_fusion_sums_one_head_per_stream():
+    model = net(fusion="late", freeze_detector=True, pairs_from="gt").train()
+    assert not hasattr(model, "fusion") and len(model.stream_heads) == 4
+    images, targets = vhi_batch()
+    losses = model(images, targets)
+    assert set(losses) == set(VHI_LOSS_NAMES) and all(torch.isfinite(v) for v in losses.values())
+    sum(losses.values()).backward()
+    assert all(h.weight.grad.abs().sum() > 0 for h in model.stream_heads)
+    # The pair's logits are the sum of the streams' own logits: with the spatial head zeroed, its stream
+    # no longer changes any output.
+    model.eval()
+    with torch.no_grad():
+        model.stream_heads[3].weight.zero_()
+        model.stream_heads[3].bias.zero_()
+        a = model(images, targets)[0]["vhi_gt"]["interaction"]
+        for p in model.spatial_stream.parameters():
+            p.add_(1.0)
+        b = model(images, targets)[0]["vhi_gt"]["interaction"]
+    assert len(a) > 0 and torch.allclose(a, b)
+    with pytest.raises(ValueError, match="fusion"):
+        net(fusion="mean")
+
+
 def test_baseline_without_vus_cues_and_config_errors():
     model = net(use_part_channel=False, use_vehicle_branch=False).train()
     assert model.spatial_stream.convs[0].in_channels == 2 and not hasattr(model, "branch_stream")

@@ -10,14 +10,19 @@ defaults:
   - override /model: vhi
 
 augment:
-  edit: {p_human: 0.9, max_humans: 2}
+  # More interacting people per step than vus_vhi's defaults: every edit opens a part (p_movable 1) and
+  # gets people (p_human 1), so ~1.4 GT interactions per training image instead of ~0.8.
+  edit: {p_edit: 0.8, p_movable: 1.0, p_human: 1.0, max_humans: 3}
 data:
-  world: {num_images: 100, num_test_images: 30}
-  val_world: {num_test_images: 12}
+  world: {num_images: 100, num_test_images: 30, people_fraction: 1.0, max_people: 3}
+  val_world: {num_test_images: 30, people_fraction: 1.0, max_people: 3}
 model:
   warmup_iters: 20              # vus_cpu's 100 would cover most of the ~135 steps of this run
-  head_lr_mult: 10              # the VHI head's SGD group at 10 x lr (its own gradient clip): from random
-                                # weights in ~135 steps, at the detector's lr its losses barely moved
+  pairs_from: gt                # the detector trained from scratch here finds no person in 135 steps
+  head_lr_mult: 2               # the VHI head's SGD group at 2 x lr, with its own gradient clip
+  vhi:
+    fusion: late                # a head per stream: the from-scratch detector's RoI features do not
+                                # drown the spatial and pose streams (README, "VHI network")
   model:
     box_batch_size_per_image: 64          # RoIs per image of the box, mask, keypoint and multi-task heads
     keypoint_layers: [128, 128, 128, 128]

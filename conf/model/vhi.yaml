@@ -24,6 +24,7 @@ vhi:
   use_part_channel: true        # the spatial stream's dynamic-part channel
   use_vehicle_branch: true      # the vehicle stream's multi-task branch features and state vector
   hidden: 256
+  fusion: concat                # concat (streams -> 2 FC layers -> heads) | late (a head per stream, logits summed)
   iou_thresh: 0.5               # a pair is positive when min(IoU_person, IoU_vehicle) >= 0.5
 vhi_evaluator:
   iou_thresh: 0.5

@@ -17,7 +17,9 @@ interactiveness logit (TIN) and a part logit per ``augment.vocab.MOVABLE_PARTS``
   same way (:func:`interaction_pattern`, 3x64x64) -> conv 5x5x64 -> pool 3/2 -> conv 5x5x32 -> pool 3/2
   -> FC 256 (S_c) -> f_s.
 
-``[f_h, f_p, f_v, f_s]`` -> 2 FC layers -> heads. Pair score per interaction (iCAN, TIN):
+Fusion (``fusion``): ``concat`` (the paper's reading: ``[f_h, f_p, f_v, f_s]`` -> 2 FC layers -> heads) or
+``late`` (HO-RCNN's and iCAN's: each stream has its own linear heads and the pair's logits are the sum of
+the four streams' logits, so no stream has to be read through the others). Pair score per interaction (iCAN, TIN):
 ``sigmoid(interaction) * sigmoid(interactiveness) * person score * vehicle score`` (detection scores; 1
 for GT boxes). The description of a pair is its top interaction and its predicted part, e.g. "person 2
 get_out door_fl of vehicle 5" (:func:`describe_pairs`).
@@ -54,6 +56,8 @@ from vusnet.models.vus_rcnn import VUSMaskRCNN
 
 #: Where training pairs come from.
 PAIR_SOURCES = ("gt", "detected")
+#: How the four streams are fused (see the module docstring).
+FUSIONS = ("concat", "late")
 #: The VHI losses, in the order they are returned.
 VHI_LOSS_NAMES = ("loss_vhi_interaction", "loss_vhi_interactiveness", "loss_vhi_part")
 VEHICLE_LABELS = (CATEGORY_CAR, CATEGORY_CAR_UNCOMMON)
@@ -114,6 +118,8 @@ class VHINet(nn.Module):
             channel (dynamic-part mask); the vehicle stream's multi-task branch features and state vector.
             The Faster R-CNN baseline turns the last two off.
         hidden: width of the stream features (256, the paper) and of the fusion layers (2 x hidden).
+        fusion: ``concat`` (concatenated streams -> 2 FC layers -> heads) or ``late`` (per-stream heads, logits
+            summed).
         iou_thresh: pair overlap of a positive.
         labels, parts: interaction and part vocabularies (output order).
     """
@@ -131,6 +137,7 @@ class VHINet(nn.Module):
         use_part_channel: bool = True,
         use_vehicle_branch: bool = True,
         hidden: int = 256,
+        fusion: str = "concat",
         iou_thresh: float = 0.5,
         labels: Sequence[str] = INTERACTION_LABELS,
         parts: Sequence[str] = MOVABLE_PARTS,
@@ -138,6 +145,8 @@ class VHINet(nn.Module):
         super().__init__()
         if pairs_from not in PAIR_SOURCES:
             raise ValueError(f"model.pairs_from: expected one of {PAIR_SOURCES}, got {pairs_from!r}")
+        if fusion not in FUSIONS:
+            raise ValueError(f"model.vhi.fusion: expected one of {FUSIONS}, got {fusion!r}")
         self.detector = detector if isinstance(detector, nn.Module) else VUSMaskRCNN(**dict(detector))
         heads = self.detector.roi_heads
         if use_part_channel and not heads.part_head:
@@ -171,12 +180,17 @@ class VHINet(nn.Module):
             vehicle_in += hidden // 2 + self.detector.num_states
         self.vehicle_fc = nn.Sequential(nn.Linear(vehicle_in, hidden), nn.ReLU(inplace=True))
         self.spatial_stream = SpatialStream(3 if self.use_part_channel else 2, hidden)
-        self.fusion = nn.Sequential(
-            nn.Linear(4 * hidden, 2 * hidden), nn.ReLU(inplace=True), nn.Linear(2 * hidden, hidden), nn.ReLU(True)
-        )
-        self.interaction_head = nn.Linear(hidden, len(self.labels))
-        self.interactiveness_head = nn.Linear(hidden, 1)
-        self.part_head = nn.Linear(hidden, len(self.parts))
+        self.fusion_mode = fusion
+        outputs = len(self.labels) + 1 + len(self.parts)  # interactions, interactiveness, parts
+        if fusion == "concat":
+            self.fusion = nn.Sequential(
+                nn.Linear(4 * hidden, 2 * hidden), nn.ReLU(inplace=True), nn.Linear(2 * hidden, hidden), nn.ReLU(True)
+            )
+            self.interaction_head = nn.Linear(hidden, len(self.labels))
+            self.interactiveness_head = nn.Linear(hidden, 1)
+            self.part_head = nn.Linear(hidden, len(self.parts))
+        else:  # one linear head per stream (human, pose, vehicle, spatial), all outputs at once
+            self.stream_heads = nn.ModuleList(nn.Linear(hidden, outputs) for _ in range(4))
 
     @property
     def roi_pool(self) -> nn.Module:
@@ -307,14 +321,17 @@ class VHINet(nn.Module):
         """Logits of the pairs (person pi, vehicle vi) of one image."""
         part_masks = None if feats["part_masks"] is None else feats["part_masks"][vi]
         pattern = interaction_pattern(box_set["person_boxes"][pi], box_set["vehicle_boxes"][vi], part_masks)
-        fused = self.fusion(
-            torch.cat([feats["f_h"][pi], feats["f_p"][pi], feats["f_v"][vi], self.spatial_stream(pattern)], dim=1)
-        )
-        return {
-            "interaction": self.interaction_head(fused),
-            "interactiveness": self.interactiveness_head(fused)[:, 0],
-            "part": self.part_head(fused),
-        }
+        streams = [feats["f_h"][pi], feats["f_p"][pi], feats["f_v"][vi], self.spatial_stream(pattern)]
+        if self.fusion_mode == "concat":
+            fused = self.fusion(torch.cat(streams, dim=1))
+            return {
+                "interaction": self.interaction_head(fused),
+                "interactiveness": self.interactiveness_head(fused)[:, 0],
+                "part": self.part_head(fused),
+            }
+        out = sum(head(f) for head, f in zip(self.stream_heads, streams, strict=True))
+        c = len(self.labels)
+        return {"interaction": out[:, :c], "interactiveness": out[:, c], "part": out[:, c + 1 :]}
 
     # ------------------------------------------------------------------------------------- forward
     def forward(self, images: list[Tensor], targets: list[dict] | None = None):
