@@ -289,7 +289,10 @@ def _resume(run: Path, env: dict, tmp_path: Path, max_steps: int, *overrides: st
     before = torch.load(last, map_location="cpu", weights_only=True)
     step = before["global_step"]
     head = {k: v for k, v in before["state_dict"].items() if _is_vhi_head(k)}
-    assert any(k.startswith("model.interaction_head.") for k in head) and before["optimizer_states"][0]["state"]
+    assert (
+        any(k.startswith(("model.interaction_head.", "model.stream_heads.")) for k in head)
+        and before["optimizer_states"][0]["state"]
+    )
     probe = tmp_path / "probe.pt"
     proc = _run(
         "vusnet.cli.train",

@@ -18,8 +18,8 @@ SMOKE_WORLD = [
     "data=synthetic_vhi",
     "data.num_workers=0",
     "data.image_size=[212,169]",
-    "++data.world={num_images:4,num_test_images:3,resolution:[424,339],seed:0,people_fraction:1.0}",
-    "++data.val_world={num_images:0,num_test_images:2,resolution:[424,339],seed:1000,people_fraction:1.0}",
+    "++data.world={num_images:4,num_test_images:3,resolution:[424,339],seed:0,people_fraction:1.0,max_people:3}",
+    "++data.val_world={num_images:0,num_test_images:2,resolution:[424,339],seed:1000,people_fraction:1.0,max_people:3}",
 ]
 METRIC_KEYS = (
     "test/vhi_det_map",
