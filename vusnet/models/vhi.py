@@ -19,10 +19,11 @@ interactiveness logit (TIN) and a part logit per ``augment.vocab.MOVABLE_PARTS``
 
 Fusion (``fusion``): ``concat`` (the paper's reading: ``[f_h, f_p, f_v, f_s]`` -> 2 FC layers -> heads) or
 ``late`` (HO-RCNN's and iCAN's: each stream has its own linear heads and the pair's logits are the sum of
-the four streams' logits, so no stream has to be read through the others). Pair score per interaction (iCAN, TIN):
-``sigmoid(interaction) * sigmoid(interactiveness) * person score * vehicle score`` (detection scores; 1
-for GT boxes). The description of a pair is its top interaction and its predicted part, e.g. "person 2
-get_out door_fl of vehicle 5" (:func:`describe_pairs`).
+the four streams' logits, so no stream has to be read through the others).
+
+Pair score per interaction (iCAN, TIN): ``sigmoid(interaction) * sigmoid(interactiveness) * person score *
+vehicle score`` (detection scores; 1 for GT boxes). The description of a pair is its top interaction and
+its predicted part, e.g. "person 2 get_out door_fl of vehicle 5" (:func:`describe_pairs`).
 
 Losses (by name): ``loss_vhi_interaction`` (BCE over the interactions), ``loss_vhi_interactiveness``
 (BCE), ``loss_vhi_part`` (cross-entropy on positive pairs), plus the detector's own losses when it trains
@@ -181,7 +182,6 @@ class VHINet(nn.Module):
         self.vehicle_fc = nn.Sequential(nn.Linear(vehicle_in, hidden), nn.ReLU(inplace=True))
         self.spatial_stream = SpatialStream(3 if self.use_part_channel else 2, hidden)
         self.fusion_mode = fusion
-        outputs = len(self.labels) + 1 + len(self.parts)  # interactions, interactiveness, parts
         if fusion == "concat":
             self.fusion = nn.Sequential(
                 nn.Linear(4 * hidden, 2 * hidden), nn.ReLU(inplace=True), nn.Linear(2 * hidden, hidden), nn.ReLU(True)
@@ -189,7 +189,8 @@ class VHINet(nn.Module):
             self.interaction_head = nn.Linear(hidden, len(self.labels))
             self.interactiveness_head = nn.Linear(hidden, 1)
             self.part_head = nn.Linear(hidden, len(self.parts))
-        else:  # one linear head per stream (human, pose, vehicle, spatial), all outputs at once
+        else:  # one linear head per stream (human, pose, vehicle, spatial): interactions, interactiveness, parts
+            outputs = len(self.labels) + 1 + len(self.parts)
             self.stream_heads = nn.ModuleList(nn.Linear(hidden, outputs) for _ in range(4))
 
     @property
