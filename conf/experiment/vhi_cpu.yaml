@@ -1,10 +1,10 @@
 # @package _global_
-# The VHI network trained end to end on the CPU (11-13 minutes on 2 cores): VUS + VHI edits of the
+# The VHI network trained end to end on the CPU (10-13 minutes on 2 cores): VUS + VHI edits of the
 # built-in world (augment=vus_vhi, people at every edited car with an opened door, trunk or bonnet,
-# bystanders), the detector (the CPU default's
-# ResNet18-FPN from scratch with its person head) and the multi-stream VHI head together; validation and
-# test on worlds with people (data=synthetic_vhi). Test metrics: vhi_* on pairs of detected boxes,
-# vhi_gt_* on pairs of the GT boxes (pairs_from=gt), person_bbox_map, kp_map and the VUS metrics.
+# bystanders), the detector (the CPU default's ResNet18-FPN from scratch with its person head) and the
+# multi-stream VHI head together; validation and test on worlds with people (data=synthetic_vhi). Test
+# metrics: vhi_* on pairs of detected boxes, vhi_gt_* on pairs of the GT boxes (pairs_from=gt),
+# person_bbox_map, kp_map and the VUS metrics.
 defaults:
   - override /data: synthetic_vhi
   - override /augment: vus_vhi
