@@ -13,6 +13,7 @@ from pycocotools.cocoeval import COCOeval
 
 from augment.vocab import STATE_ITEMS
 from vusnet.metrics import VUSEvaluator, greedy_match
+from vusnet.metrics.evaluator import roc_auc
 
 H, W = 64, 96
 
@@ -318,3 +319,61 @@ def test_state_confusion_merges():
     assert one.state_confusion["tp"].sum() > 0 and one.state_confusion["fn"].sum() > 0
     ra, r1 = a.compute(), one.compute()
     assert ra["state_f1"] == pytest.approx(r1["state_f1"]) and 0 < r1["state_f1"] < 1
+
+
+def test_roc_auc_by_hand():
+    # positives 0.35, 0.8 against negatives 0.1, 0.4: 3 of the 4 pairs ordered right
+    assert roc_auc([0.1, 0.4, 0.35, 0.8], [0, 0, 1, 1]) == pytest.approx(0.75)
+    assert roc_auc([0.3, 0.3, 0.3], [0, 1, 1]) == pytest.approx(0.5)  # ties count 1/2
+    assert roc_auc([0.9, 0.1], [0, 1]) == 0.0 and roc_auc([0.1, 0.9], [0, 1]) == 1.0
+    assert np.isnan(roc_auc([0.2, 0.4], [1, 1])) and np.isnan(roc_auc([], []))
+    rng = np.random.default_rng(0)
+    s, y = rng.random(200), rng.random(200) < 0.3
+    pairs = (s[y][:, None] > s[~y][None]).mean()  # no ties in continuous draws
+    assert roc_auc(s, y) == pytest.approx(pairs)
+
+
+def test_gt_box_part_iou_and_state_auc_by_hand():
+    # Two uncommon cars with parts and one common car; the heads' outputs on the GT boxes are given.
+    s_gt = np.zeros((3, 12))
+    s_gt[0, [1]] = 1  # trunk lifted
+    s_gt[1, [2]] = 1  # door_fl open
+    gt = make_target(
+        [[0, 0, 20, 20], [30, 0, 50, 20], [60, 30, 90, 60]],
+        [2, 2, 1],
+        s_gt.tolist(),
+        parts={0: [0, 0, 10, 20], 1: [30, 0, 40, 10]},
+    )
+    pred = make_pred([[0, 0, 20, 20]], [2], [0.9])  # the detector's output does not enter gtbox_*
+    gt_part = torch.zeros(3, 1, H, W)
+    gt_part[0, 0, 0:20, 0:10] = 0.8  # exactly car 0's part: IoU 1
+    gt_part[1, 0, 0:10, 30:50] = 0.8  # twice car 1's part: IoU 1/2
+    gt_part[2, 0, :, :] = 0.9  # the common car is not scored
+    states = np.full((3, 12), 0.2)
+    states[0, 1] = 0.9  # trunk: its positive ranks first -> AUC 1
+    states[1, 2] = 0.1  # door_fl: its positive ranks last -> AUC 0
+    pred["gt_box_part_masks"], pred["gt_box_states"] = gt_part, torch.tensor(states, dtype=torch.float32)
+    ev = VUSEvaluator(state_thresh=0.5)
+    ev.update([pred], [gt])
+    m = ev.compute()
+    assert m["gtbox_part_iou"] == pytest.approx(0.75)
+    assert m["gtbox_part_hit50"] == pytest.approx(1.0)
+    assert m["gtbox_part_iou_whole_car"] == pytest.approx((0.5 + 0.25) / 2)  # the car mask taken as the part
+    assert m["gtbox_state_auc_trunk_lifted"] == 1.0 and m["gtbox_state_auc_door_fl_open"] == 0.0
+    assert np.isnan(m["gtbox_state_auc_bonnet_lifted"])  # never set on an uncommon car
+    assert m["gtbox_state_auc"] == pytest.approx(0.5)
+    assert m["gtbox_state_f1"] == pytest.approx(0.5)  # trunk found (F1 1), door_fl missed (F1 0)
+    # The figures survive a merge, and a row count that does not match the targets is refused.
+    a = VUSEvaluator(state_thresh=0.5)
+    a.merge(ev.state_dict())
+    assert a.compute()["gtbox_part_iou"] == pytest.approx(0.75)
+    pred["gt_box_states"] = pred["gt_box_states"][:2]
+    with pytest.raises(ValueError, match="gt_box_states.*2 rows for 3 target instances"):
+        VUSEvaluator().update([pred], [gt])
+
+
+def test_no_gt_box_keys_without_gt_box_predictions():
+    preds, targets = _random_case(2)
+    ev = VUSEvaluator()
+    ev.update(preds, targets)
+    assert not [k for k in ev.compute() if k.startswith("gtbox_")]

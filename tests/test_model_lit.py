@@ -99,9 +99,14 @@ def test_fit_logs_losses_metrics_images_and_reloads(tmp_path):
         "val/segm_max_iou",
         "val/bbox_map_car_uncommon",
         "val/segm_map_car_uncommon",
+        "val/gtbox_part_iou",
+        "val/gtbox_state_f1",
     ):
         assert k in logged, k
     assert module.val_metrics["val/state_recall"] >= 0
+    # The heads also ran on the GT boxes: the toy car's part is its left half, so the whole car scores 1/2.
+    assert module.val_metrics["val/gtbox_part_iou_whole_car"] == pytest.approx(0.5)
+    assert 0.0 <= module.val_metrics["val/gtbox_part_iou"] <= 1.0
     # Frozen backbones stayed frozen through Lightning's train()/eval() switches.
     assert not module.model.backbone.main.training
 

@@ -326,3 +326,26 @@ def test_mobilenet_light_variant_trains():
     images, targets = tiny_batch()
     losses = model(images, targets)
     assert set(losses) == set(LOSS_NAMES) and all(torch.isfinite(v) for v in losses.values())
+
+
+@pytest.mark.parametrize("state_head", ["mask_branch", "box_branch"])
+def test_heads_on_boxes_reproduce_the_inference_outputs_of_those_boxes(state_head):
+    # Given the boxes inference detected, the heads on boxes give the same part masks and states, also
+    # when the transform resizes the images (min_size 64 against images 96 and 80 px high).
+    model = light_model(state_head=state_head, min_size=64, max_size=96, box_score_thresh=0.0).eval()
+    images, _ = tiny_batch()
+    images = [images[0], images[1][:, :80, :100]]
+    with torch.no_grad():
+        out = model(images)
+    assert all(len(r["boxes"]) for r in out)
+    on_boxes = model.heads_on_boxes(images, [r["boxes"] for r in out])
+    for r, o in zip(out, on_boxes, strict=True):
+        assert o["part_masks"].shape == r["part_masks"].shape
+        torch.testing.assert_close(o["part_masks"], r["part_masks"], atol=1e-4, rtol=0)  # boxes scaled back and forth
+        torch.testing.assert_close(o["states"], r["states"], atol=1e-4, rtol=0)
+    # Training mode is kept, no box gives empty results, and a network without those heads returns none.
+    model.train()
+    empty = model.heads_on_boxes(images, [torch.zeros(0, 4), torch.zeros(0, 4)])
+    assert model.training and empty == [{}, {}]
+    bare = light_model(part_head=False, state_head="none").eval()
+    assert bare.heads_on_boxes(images, [out[0]["boxes"], out[1]["boxes"]]) == [{}, {}]

@@ -98,6 +98,9 @@ class VUSLitModule(L.LightningModule):
         grad_clip_norm: clip the gradients' global L2 norm to this value (None: no clipping; training a
             backbone from scratch needs it, the paper's fine-tuning does not). The trainer's own
             ``gradient_clip_val``, when set, takes precedence.
+        gt_box_heads: validation and test also run the part and state heads on the ground-truth boxes
+            (``VUSMaskRCNN.heads_on_boxes``; the evaluator's ``gtbox_*`` metrics), which tells whether those
+            heads learn while the detector is still weak. Costs one more backbone pass per eval batch.
     """
 
     def __init__(
@@ -117,6 +120,7 @@ class VUSLitModule(L.LightningModule):
         val_images: int = 4,
         vis_score_thresh: float = 0.5,
         grad_clip_norm: float | None = None,
+        gt_box_heads: bool = True,
     ):
         super().__init__()
         model_cfg = _plain(model) if isinstance(model, Mapping) else None
@@ -214,6 +218,10 @@ class VUSLitModule(L.LightningModule):
         images, targets = self.unpack(batch)
         preds = self.model(images)
         preds_cpu = [{k: v.detach().cpu() for k, v in p.items()} for p in preds]
+        if self.hparams.get("gt_box_heads", True) and targets is not None and hasattr(self.model, "heads_on_boxes"):
+            on_boxes = self.model.heads_on_boxes(images, [t["boxes"] for t in targets])
+            for p, extra in zip(preds_cpu, on_boxes, strict=True):
+                p.update({f"gt_box_{k}": v.detach().cpu() for k, v in extra.items()})
         targets_cpu = [
             {k: (v.detach().cpu() if isinstance(v, torch.Tensor) else v) for k, v in t.items()} for t in targets
         ]

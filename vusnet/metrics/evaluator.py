@@ -29,6 +29,16 @@ Metrics (the paper, Sec. "Evaluation Metric"), as flat keys:
     the (unannotated) common ones: per GT car_uncommon instance, the highest IoU with any prediction
     (class-agnostic, score >= ``score_thresh``), 0 when there is none; mean over those instances.
     ``*_max_iou_all`` averages over all GT cars.
+  - ``gtbox_*``: the part and state heads run on the ground-truth boxes (prediction keys
+    ``gt_box_part_masks`` (N, 1, H, W) and ``gt_box_states`` (N, S), one row per target instance, from
+    ``VUSMaskRCNN.heads_on_boxes``), over GT car_uncommon instances, so that they show what those heads
+    learnt whatever the detector finds. ``gtbox_part_iou``: mean IoU of the predicted part mask (>=
+    ``mask_thresh``) with the GT part, over instances with a non-empty part; ``gtbox_part_iou_whole_car``:
+    the same for the GT car mask taken as the part (a part head must beat it); ``gtbox_part_hit50``: the
+    fraction with IoU >= 0.5. ``gtbox_state_auc_<item>``: ROC AUC of the item's probability for set
+    against unset (ties count 1/2; 0.5 = no better than chance; NaN unless both occur);
+    ``gtbox_state_auc``: their macro mean; ``gtbox_state_f1``: the macro F1 of the set value at
+    ``state_thresh`` (as ``state_f1``).
 
 Memory stays flat over a dataset: masks are RLE-encoded in ``update`` and the per-image matching
 (max IoU, state match) is reduced to a few numbers at once.
@@ -77,6 +87,27 @@ def greedy_match(iou: np.ndarray, scores: np.ndarray, thresh: float) -> np.ndarr
             match[g] = p
             taken[g] = True
     return match
+
+
+def roc_auc(scores: np.ndarray, labels: np.ndarray) -> float:
+    """ROC AUC of ``scores`` (n,) for boolean ``labels`` (n,): the probability that a random positive
+    scores above a random negative, ties counting 1/2 (Mann-Whitney U from average ranks); NaN unless both
+    classes occur."""
+    scores, labels = np.asarray(scores, np.float64).reshape(-1), np.asarray(labels, bool).reshape(-1)
+    pos = int(labels.sum())
+    neg = len(labels) - pos
+    if pos == 0 or neg == 0:
+        return float("nan")
+    order = np.argsort(scores, kind="stable")
+    _, first, counts = np.unique(scores[order], return_index=True, return_counts=True)
+    ranks = np.empty(len(scores))
+    ranks[order] = np.repeat(first + (counts + 1) / 2.0, counts)  # 1-based, ties get their mean rank
+    return float((ranks[labels].sum() - pos * (pos + 1) / 2.0) / (pos * neg))
+
+
+def _mask_iou(a: np.ndarray, b: np.ndarray) -> float:
+    union = int((a | b).sum())
+    return int((a & b).sum()) / union if union else 0.0
 
 
 def _np(x) -> np.ndarray:
@@ -137,6 +168,7 @@ class VUSEvaluator:
         self.state_confusion = {"tp": np.zeros(s, np.int64), "fp": np.zeros(s, np.int64), "fn": np.zeros(s, np.int64)}
         self.has_states = False
         self.has_parts = False
+        self.gtbox: dict[str, list] = {"part_iou": [], "part_iou_car": [], "states_p": [], "states_g": []}
 
     def state_dict(self) -> dict:
         """Everything ``update`` accumulated (picklable; merge with :meth:`merge` across processes)."""
@@ -156,6 +188,7 @@ class VUSEvaluator:
                 "state_confusion",
                 "has_states",
                 "has_parts",
+                "gtbox",
             )
         }
 
@@ -182,6 +215,8 @@ class VUSEvaluator:
             self.state_confusion[key] = self.state_confusion[key] + other["state_confusion"][key]
         self.has_states |= other["has_states"]
         self.has_parts |= other["has_parts"]
+        for key in self.gtbox:
+            self.gtbox[key] += other["gtbox"][key]
 
     # ---------------------------------------------------------------------------------------- update
     def update(self, preds: Sequence[dict], targets: Sequence[dict]) -> None:
@@ -282,6 +317,8 @@ class VUSEvaluator:
                     }
                 )
 
+        self._update_gt_boxes(pred, target, keep, uncommon, g_masks, hw)
+
         # Max IoU and state matching over confident, class-agnostic predictions.
         conf = p_scores >= self.score_thresh
         crowd = [0] * len(g_boxes)
@@ -323,6 +360,46 @@ class VUSEvaluator:
                         self.state_confusion["fp"] += (p & ~g).sum(0)
                         self.state_confusion["fn"] += (~p & g).sum(0)
 
+    def _update_gt_boxes(self, pred: dict, target: dict, keep, uncommon, g_masks, hw) -> None:
+        """Accumulate the ``gtbox_*`` figures of one image (see the module docstring)."""
+        for key in ("gt_box_part_masks", "gt_box_states"):
+            if key in pred and len(pred[key]) != len(keep):
+                raise ValueError(f"prediction {key!r}: {len(pred[key])} rows for {len(keep)} target instances")
+        rows = np.where(uncommon)[0]
+        if "gt_box_part_masks" in pred and "part_masks" in target:
+            p_parts = self._masks(pred["gt_box_part_masks"], hw)[keep].astype(bool)
+            g_parts = _np(target["part_masks"]).astype(bool)[keep]
+            for j in rows:
+                if g_parts[j].any():
+                    self.gtbox["part_iou"].append(_mask_iou(p_parts[j], g_parts[j]))
+                    self.gtbox["part_iou_car"].append(_mask_iou(g_masks[j].astype(bool), g_parts[j]))
+        if "gt_box_states" in pred and "states" in target and len(rows):
+            shape = (len(keep), len(self.state_items))
+            p_states = _np(pred["gt_box_states"]).astype(np.float64).reshape(shape)[keep][rows]
+            g_states = _np(target["states"]).astype(np.float64).reshape(shape)[keep][rows] >= 0.5
+            self.gtbox["states_p"].append(p_states)
+            self.gtbox["states_g"].append(g_states)
+
+    def _gt_box_scores(self) -> dict[str, float]:
+        out: dict[str, float] = {}
+        if self.gtbox["part_iou"]:
+            iou = np.asarray(self.gtbox["part_iou"])
+            out["gtbox_part_iou"] = float(iou.mean())
+            out["gtbox_part_iou_whole_car"] = float(np.mean(self.gtbox["part_iou_car"]))
+            out["gtbox_part_hit50"] = float((iou >= 0.5).mean())
+        if self.gtbox["states_p"]:
+            p, g = np.concatenate(self.gtbox["states_p"]), np.concatenate(self.gtbox["states_g"])
+            aucs = np.array([roc_auc(p[:, k], g[:, k]) for k in range(p.shape[1])])
+            out.update({f"gtbox_state_auc_{n}": float(a) for n, a in zip(self.state_items, aucs, strict=True)})
+            defined = aucs[~np.isnan(aucs)]
+            out["gtbox_state_auc"] = float(defined.mean()) if defined.size else float("nan")
+            set_ = p >= self.state_thresh
+            tp, fp, fn = (set_ & g).sum(0), (set_ & ~g).sum(0), (~set_ & g).sum(0)
+            den = 2 * tp + fp + fn
+            f1 = np.divide(2.0 * tp, den, out=np.full(len(den), np.nan), where=den > 0)
+            out["gtbox_state_f1"] = float(np.nanmean(f1)) if (~np.isnan(f1)).any() else float("nan")
+        return out
+
     # --------------------------------------------------------------------------------------- compute
     def compute(self) -> dict[str, float]:
         """Flat metric dict (see the module docstring); NaN where a metric has no ground truth."""
@@ -351,6 +428,7 @@ class VUSEvaluator:
                 total = self.state_total[key]
                 out[f"state_recall{suffix}"] = m / total if total else float("nan")
             out.update(self._state_item_scores())
+        out.update(self._gt_box_scores())
         return out
 
     def _state_item_scores(self) -> dict[str, float]:

@@ -13,13 +13,16 @@ from __future__ import annotations
 import logging
 import warnings
 
+import torch
 from torch import Tensor
 from torchvision.models.detection.anchor_utils import AnchorGenerator
 from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
 from torchvision.models.detection.generalized_rcnn import GeneralizedRCNN
 from torchvision.models.detection.keypoint_rcnn import KeypointRCNNHeads, KeypointRCNNPredictor
 from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
+from torchvision.models.detection.roi_heads import paste_masks_in_image
 from torchvision.models.detection.rpn import RegionProposalNetwork, RPNHead
+from torchvision.models.detection.transform import resize_boxes
 from torchvision.ops import MultiScaleRoIAlign
 
 from augment.vocab import CATEGORY_CAR, CATEGORY_CAR_UNCOMMON, CATEGORY_PERSON, NUM_STATES
@@ -293,6 +296,44 @@ class VUSMaskRCNN(GeneralizedRCNN):
         if targets is not None:
             targets = self.prepare_targets(targets)
         return super().forward(images, targets)
+
+    @torch.no_grad()
+    def heads_on_boxes(self, images: list[Tensor], boxes: list[Tensor]) -> list[dict[str, Tensor]]:
+        """The part and state heads on given boxes instead of detections (e.g. the ground-truth cars).
+
+        This separates what the multi-task branch has learnt from what the detector finds: evaluated on
+        the true boxes, a part head that learnt nothing scores no better than the whole car, and a state
+        head that learnt nothing ranks open and closed items alike. ``images`` as for ``forward``,
+        ``boxes`` per image (n_i, 4) xyxy in that image's pixels. Returns per image ``part_masks``
+        (n_i, 1, H, W) probabilities pasted into the image (absent without a part head) and ``states``
+        (n_i, S) probabilities (absent without a state head). Runs the backbone in eval mode.
+        """
+        out: list[dict[str, Tensor]] = [{} for _ in images]
+        if not self.part_head and self.roi_heads.state_head is None:
+            return out
+        was_training = self.training
+        self.eval()
+        try:
+            original = [tuple(im.shape[-2:]) for im in images]
+            batch, _ = self.transform(images)
+            scaled = [
+                resize_boxes(b.to(batch.tensors.dtype), o, s)
+                for b, o, s in zip(boxes, original, batch.image_sizes, strict=True)
+            ]
+            counts = [len(b) for b in boxes]
+            if sum(counts) == 0:
+                return out
+            branch = self.roi_heads.mask_branch(self.backbone(batch.tensors), scaled, batch.image_sizes)
+            if branch["part_masks"] is not None:
+                parts = branch["part_masks"][:, None].split(counts)
+                for o, p, b, size in zip(out, parts, boxes, original, strict=True):
+                    o["part_masks"] = paste_masks_in_image(p, b.to(p.dtype), size)
+            if branch["states"] is not None:
+                for o, s in zip(out, branch["states"].split(counts), strict=True):
+                    o["states"] = s
+            return out
+        finally:
+            self.train(was_training)
 
 
 def reindex_interactions(rows: Tensor, keep: Tensor) -> Tensor:
