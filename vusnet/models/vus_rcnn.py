@@ -316,10 +316,7 @@ class VUSMaskRCNN(GeneralizedRCNN):
         try:
             original = [tuple(im.shape[-2:]) for im in images]
             batch, _ = self.transform(images)
-            scaled = [
-                resize_boxes(b.to(batch.tensors.dtype), o, s)
-                for b, o, s in zip(boxes, original, batch.image_sizes, strict=True)
-            ]
+            scaled = [resize_boxes(b.float(), o, s) for b, o, s in zip(boxes, original, batch.image_sizes, strict=True)]
             counts = [len(b) for b in boxes]
             if sum(counts) == 0:
                 return out
@@ -327,10 +324,11 @@ class VUSMaskRCNN(GeneralizedRCNN):
             if branch["part_masks"] is not None:
                 parts = branch["part_masks"][:, None].split(counts)
                 for o, p, b, size in zip(out, parts, boxes, original, strict=True):
-                    o["part_masks"] = paste_masks_in_image(p, b.to(p.dtype), size)
+                    # float32 boxes and masks: under bf16 autocast, box pixels would round to 4-8 px
+                    o["part_masks"] = paste_masks_in_image(p.float(), b.float(), size)
             if branch["states"] is not None:
                 for o, s in zip(out, branch["states"].split(counts), strict=True):
-                    o["states"] = s
+                    o["states"] = s.float()
             return out
         finally:
             self.train(was_training)
