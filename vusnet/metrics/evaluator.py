@@ -105,6 +105,18 @@ def roc_auc(scores: np.ndarray, labels: np.ndarray) -> float:
     return float((ranks[labels].sum() - pos * (pos + 1) / 2.0) / (pos * neg))
 
 
+def _ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray:
+    """Element-wise ``num / den``, NaN where ``den`` is 0."""
+    num, den = np.asarray(num, np.float64), np.asarray(den, np.float64)
+    return np.divide(num, den, out=np.full(num.shape, np.nan), where=den > 0)
+
+
+def _nan_mean(x: np.ndarray) -> float:
+    """Mean over the defined (non-NaN) values; NaN if none is."""
+    defined = x[~np.isnan(x)]
+    return float(defined.mean()) if defined.size else float("nan")
+
+
 def _mask_iou(a: np.ndarray, b: np.ndarray) -> float:
     union = int((a | b).sum())
     return int((a & b).sum()) / union if union else 0.0
@@ -391,13 +403,10 @@ class VUSEvaluator:
             p, g = np.concatenate(self.gtbox["states_p"]), np.concatenate(self.gtbox["states_g"])
             aucs = np.array([roc_auc(p[:, k], g[:, k]) for k in range(p.shape[1])])
             out.update({f"gtbox_state_auc_{n}": float(a) for n, a in zip(self.state_items, aucs, strict=True)})
-            defined = aucs[~np.isnan(aucs)]
-            out["gtbox_state_auc"] = float(defined.mean()) if defined.size else float("nan")
+            out["gtbox_state_auc"] = _nan_mean(aucs)
             set_ = p >= self.state_thresh
             tp, fp, fn = (set_ & g).sum(0), (set_ & ~g).sum(0), (~set_ & g).sum(0)
-            den = 2 * tp + fp + fn
-            f1 = np.divide(2.0 * tp, den, out=np.full(len(den), np.nan), where=den > 0)
-            out["gtbox_state_f1"] = float(np.nanmean(f1)) if (~np.isnan(f1)).any() else float("nan")
+            out["gtbox_state_f1"] = _nan_mean(_ratio(2 * tp, 2 * tp + fp + fn))
         return out
 
     # --------------------------------------------------------------------------------------- compute
@@ -439,14 +448,10 @@ class VUSEvaluator:
         closed = 1.0 - (tp + fn) / m if m else np.full(len(self.state_items), np.nan)
         out = {"state_match_all_closed": float(np.mean(closed)) if m else float("nan")}
 
-        def ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray:
-            return np.divide(num, den, out=np.full(num.shape, np.nan), where=den > 0)
-
-        precision, recall, f1 = ratio(tp, tp + fp), ratio(tp, tp + fn), ratio(2 * tp, 2 * tp + fp + fn)
+        precision, recall, f1 = _ratio(tp, tp + fp), _ratio(tp, tp + fn), _ratio(2 * tp, 2 * tp + fp + fn)
         for name, p, r, f in zip(self.state_items, precision, recall, f1, strict=True):
             out[f"state_precision_{name}"] = float(p)
             out[f"state_recall_{name}"] = float(r)
             out[f"state_f1_{name}"] = float(f)
-        defined = f1[~np.isnan(f1)]
-        out["state_f1"] = float(defined.mean()) if defined.size else float("nan")
+        out["state_f1"] = _nan_mean(f1)
         return out

@@ -309,7 +309,8 @@ class VUSMaskRCNN(GeneralizedRCNN):
         (n_i, S) probabilities (absent without a state head). Runs the backbone in eval mode.
         """
         out: list[dict[str, Tensor]] = [{} for _ in images]
-        if not self.part_head and self.roi_heads.state_head is None:
+        counts = [len(b) for b in boxes]
+        if (not self.part_head and self.roi_heads.state_head is None) or sum(counts) == 0:
             return out
         was_training = self.training
         self.eval()
@@ -317,9 +318,6 @@ class VUSMaskRCNN(GeneralizedRCNN):
             original = [tuple(im.shape[-2:]) for im in images]
             batch, _ = self.transform(images)
             scaled = [resize_boxes(b.float(), o, s) for b, o, s in zip(boxes, original, batch.image_sizes, strict=True)]
-            counts = [len(b) for b in boxes]
-            if sum(counts) == 0:
-                return out
             branch = self.roi_heads.mask_branch(self.backbone(batch.tensors), scaled, batch.image_sizes)
             if branch["part_masks"] is not None:
                 parts = branch["part_masks"][:, None].split(counts)
