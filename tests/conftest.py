@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -66,6 +67,18 @@ def write_json(path: Path, obj) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(obj))
     return path
+
+
+@pytest.fixture(scope="module")
+def module_tmp_path(request, tmp_path_factory) -> Path:
+    """A folder shared by one test module's fixtures, deleted after the module unless one of its tests
+    failed (as ``tmp_path_retention_policy = "failed"`` does for ``tmp_path``): training runs write
+    checkpoints of up to 300 MB each, and a whole suite's would fill a small disk."""
+    path = tmp_path_factory.mktemp(request.module.__name__.rpartition(".")[2])
+    failed = request.session.testsfailed
+    yield path
+    if request.session.testsfailed == failed:
+        shutil.rmtree(path, ignore_errors=True)
 
 
 @pytest.fixture

@@ -54,9 +54,9 @@ class _Toy(torch.utils.data.Dataset):
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory) -> Path:
+def checkpoint(module_tmp_path) -> Path:
     """A checkpoint of a 2-step fit of a small network (its numbers do not matter, its format does)."""
-    out = tmp_path_factory.mktemp("ckpt")
+    out = module_tmp_path
     torch.manual_seed(0)
     with pytest.warns(UserWarning, match="randomly initialised"):
         lit = VUSLitModule(model=MODEL, warmup_iters=0, train_image_every_n_steps=0, val_images=0)

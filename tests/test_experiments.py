@@ -182,8 +182,8 @@ def test_resume_continues_the_sample_stream_and_random_state(tmp_path, crash_at)
 
 # ----------------------------------------------------------------------------------------- end to end
 @pytest.fixture(scope="module")
-def outputs(tmp_path_factory):
-    return tmp_path_factory.mktemp("outputs")
+def outputs(module_tmp_path):
+    return module_tmp_path
 
 
 def _env(outputs: Path) -> dict:

@@ -30,14 +30,14 @@ MODEL = {
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory) -> Path:
+def checkpoint(module_tmp_path) -> Path:
     torch.manual_seed(0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         lit = VUSLitModule(model=MODEL, warmup_iters=0, train_image_every_n_steps=0, val_images=0)
     trainer = L.Trainer(accelerator="cpu", logger=False, enable_checkpointing=False, enable_progress_bar=False)
     trainer.strategy.connect(lit)
-    path = tmp_path_factory.mktemp("ckpt") / "model.ckpt"
+    path = module_tmp_path / "model.ckpt"
     trainer.save_checkpoint(path)
     return path
 

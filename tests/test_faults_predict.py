@@ -31,9 +31,9 @@ H, W = 48, 64
 
 
 @pytest.fixture(scope="module")
-def vus_ckpt(tmp_path_factory) -> Path:
+def vus_ckpt(module_tmp_path) -> Path:
     """A real VUSLitModule checkpoint (1 step of a small network; its numbers do not matter)."""
-    out = tmp_path_factory.mktemp("ckpt")
+    out = module_tmp_path
     torch.manual_seed(0)
     with pytest.warns(UserWarning, match="randomly initialised"):
         lit = VUSLitModule(model=MODEL, warmup_iters=0, train_image_every_n_steps=0, val_images=0)

@@ -149,11 +149,11 @@ def test_eval_names_the_run_config_when_an_override_does_not_apply(tmp_path):
 
 # -------------------------------------------------------------------------------------- the shared VHI run
 @pytest.fixture(scope="module")
-def vhi_run(tmp_path_factory, body) -> tuple[Path, dict]:
+def vhi_run(module_tmp_path, body) -> tuple[Path, dict]:
     """``vusnet-train experiment=vhi_smoke`` (2 steps): the run folder and the environment of its commands."""
     from augment.human.asset import default_asset_path
 
-    outputs = tmp_path_factory.mktemp("vhi_cli")
+    outputs = module_tmp_path
     env = {**os.environ, "VUSNET_OUTPUTS": str(outputs), "VUSNET_HUMAN_ASSET": str(default_asset_path())}
     env.pop("VUSNET_JOB_ARGV", None)
     run = outputs / "run"
