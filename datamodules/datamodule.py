@@ -19,7 +19,7 @@ import lightning as L
 import torch
 
 from datamodules.augmented import EpochIndexSampler
-from datamodules.sample import collate
+from datamodules.sample import collate, collate_packed, unpack_batch
 
 log = logging.getLogger(__name__)
 
@@ -197,12 +197,21 @@ class VUSDataModule(L.LightningDataModule):
             sampler=sampler,
             shuffle=False,
             num_workers=self.num_workers,
-            collate_fn=collate,
+            collate_fn=self._collate(),
             pin_memory=self.pin_memory,
             persistent_workers=self.persistent_workers,
             worker_init_fn=_worker_init if self.num_workers > 0 else None,
             generator=generator,
         )
+
+    def _collate(self):
+        """Workers of a fit hand on packed masks (``datamodules.sample.pack_masks``), which
+        :meth:`on_after_batch_transfer` unpacks on the device; a loader used outside a Trainer, or without
+        workers, yields full masks."""
+        return collate_packed if self.trainer is not None and self.num_workers > 0 else collate
+
+    def on_after_batch_transfer(self, batch, dataloader_idx: int):
+        return unpack_batch(batch)
 
     def _train_progress(self) -> tuple[int, float]:
         loop = self.trainer.fit_loop

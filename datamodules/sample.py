@@ -88,7 +88,8 @@ def interaction_rows(sample: Sample, kept: list[int]) -> np.ndarray:
 
 
 def to_tensors(sample: Sample, keep_categories: tuple[int, ...] | None = None, min_area: int = 1):
-    """``(image (3, H, W) float32 in [0, 1], target dict)`` for torchvision-style detectors.
+    """``(image (3, H, W) uint8, target dict)`` for torchvision-style detectors (the networks' transform,
+    ``vusnet.models.transform.VUSTransform``, scales uint8 to [0, 1] on the device).
 
     Target keys: ``boxes`` (N, 4) float32 xyxy, ``labels`` (N,) int64, ``masks`` (N, H, W) uint8,
     ``part_masks`` (N, H, W) uint8, ``states`` (N, 12) float32, ``image_id`` int64. Instances with fewer
@@ -99,6 +100,11 @@ def to_tensors(sample: Sample, keep_categories: tuple[int, ...] | None = None, m
     """
     import torch
 
+    if sample.image.dtype != np.uint8 or sample.image.ndim != 3 or sample.image.shape[2] != 3:
+        raise ValueError(
+            f"{sample.file_name or sample.image_id}: image must be (H, W, 3) uint8, "
+            f"got {sample.image.shape} {sample.image.dtype}"
+        )
     H, W = sample.image.shape[:2]
     kept = [
         pos
@@ -132,7 +138,7 @@ def to_tensors(sample: Sample, keep_categories: tuple[int, ...] | None = None, m
                 keypoints[i] = np.asarray(inst.keypoints, dtype=np.float32).reshape(NUM_KEYPOINTS, 3)
         target["keypoints"] = torch.from_numpy(keypoints)
         target["interactions"] = torch.from_numpy(interaction_rows(sample, kept))
-    image = torch.from_numpy(np.ascontiguousarray(sample.image.transpose(2, 0, 1))).float().div_(255.0)
+    image = torch.from_numpy(np.ascontiguousarray(sample.image.transpose(2, 0, 1)))
     return image, target
 
 
@@ -140,3 +146,85 @@ def collate(batch):
     """List of (image, target) -> (list of images, list of targets): detection batches keep sizes apart."""
     images, targets = zip(*batch, strict=True)
     return list(images), list(targets)
+
+
+#: Full-frame (N, H, W) masks of a target that :func:`pack_masks` packs.
+MASK_KEYS = ("masks", "part_masks")
+
+
+def pack_masks(target: dict) -> dict:
+    """The target with its (N, H, W) ``masks`` and ``part_masks`` cut to each instance's window.
+
+    A mask is zero outside its instance's box, so only the box's pixels travel: at 1333x1068 with ten cars
+    that is about a tenth of the bytes through a DataLoader worker's queue and the host-to-device copy,
+    where full-frame masks outweigh the uint8 image several times. The window of instance i is its box
+    rounded outwards, or the whole image when a mask has pixels outside its box (a target whose boxes do
+    not come from its masks). :func:`unpack_masks` restores the masks exactly. Returns a new dict; a
+    target without masks is returned as it is.
+    """
+    import torch
+
+    masks = target.get("masks")
+    if masks is None or masks.dim() != 3:
+        return target
+    n, H, W = masks.shape
+    boxes = target["boxes"]
+    windows = []
+    for i in range(n):
+        x0, y0, x1, y1 = boxes[i].tolist()
+        x0, y0 = max(0, min(W, int(np.floor(x0)))), max(0, min(H, int(np.floor(y0))))
+        x1, y1 = max(x0, min(W, int(np.ceil(x1)))), max(y0, min(H, int(np.ceil(y1))))
+        windows.append((x0, y0, x1, y1))
+    out = {k: v for k, v in target.items() if k not in MASK_KEYS}
+    present = [k for k in MASK_KEYS if k in target and tuple(target[k].shape) == (n, H, W)]
+    # numpy counts (torch's CPU reductions of uint8 are ~100x slower): nonzero pixels outside the window?
+    arrays = {k: target[k].detach().cpu().numpy() for k in present}
+    for i, (x0, y0, x1, y1) in enumerate(windows):
+        if any(np.count_nonzero(a[i, y0:y1, x0:x1]) != np.count_nonzero(a[i]) for a in arrays.values()):
+            windows[i] = (0, 0, W, H)
+    for k in present:
+        crops = [target[k][i, y0:y1, x0:x1].reshape(-1) for i, (x0, y0, x1, y1) in enumerate(windows)]
+        out[f"packed_{k}"] = torch.cat(crops) if crops else target[k].new_zeros(0)
+    for k in MASK_KEYS:
+        if k in target and k not in present:
+            out[k] = target[k]  # not (N, H, W): left as it is
+    out["packed_windows"] = windows
+    out["packed_size"] = (H, W)
+    return out
+
+
+def unpack_masks(target: dict) -> dict:
+    """Inverse of :func:`pack_masks`, on the device the packed pixels are on; other targets unchanged."""
+    if "packed_windows" not in target:
+        return target
+    out = {k: v for k, v in target.items() if k not in ("packed_windows", "packed_size")}
+    H, W = target["packed_size"]
+    windows = target["packed_windows"]
+    for k in MASK_KEYS:
+        flat = out.pop(f"packed_{k}", None)
+        if flat is None:
+            continue
+        full = flat.new_zeros((len(windows), H, W))
+        offset = 0
+        for i, (x0, y0, x1, y1) in enumerate(windows):
+            size = (y1 - y0) * (x1 - x0)
+            full[i, y0:y1, x0:x1] = flat[offset : offset + size].view(y1 - y0, x1 - x0)
+            offset += size
+        out[k] = full
+    return out
+
+
+def collate_packed(batch):
+    """:func:`collate` with every target's masks packed (:func:`pack_masks`): what DataLoader workers hand
+    the training process; :func:`unpack_masks` runs after the batch reached its device."""
+    images, targets = collate(batch)
+    return images, [pack_masks(t) for t in targets]
+
+
+def unpack_batch(batch):
+    """``(images, targets)`` with every target's masks unpacked (:func:`unpack_masks`); a batch of another
+    shape is returned as it is."""
+    if not (isinstance(batch, tuple | list) and len(batch) == 2 and isinstance(batch[1], list | tuple)):
+        return batch
+    images, targets = batch
+    return images, [unpack_masks(t) if isinstance(t, dict) else t for t in targets]

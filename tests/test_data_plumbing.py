@@ -2,6 +2,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 from pycocotools.coco import COCO
 
 from augment.vocab import STATE_INDEX, STATE_ITEMS
@@ -56,7 +57,7 @@ def test_resize_keeps_masks_boxes_and_parts_consistent():
     np.testing.assert_array_equal(inst.box, [4, 10, 24, 40])
     assert not (inst.part_mask & ~inst.mask).any()
     image, target = to_tensors(s)
-    assert image.shape == (3, 80, 120) and float(image.max()) == 1.0
+    assert image.shape == (3, 80, 120) and image.dtype == torch.uint8 and int(image.max()) == 255
     assert target["masks"].shape == (1, 80, 120) and target["part_masks"].sum() == inst.part_mask.sum()
     np.testing.assert_array_equal(target["boxes"].numpy()[0], inst.box)
     assert target["states"].shape == (1, 12) and target["labels"].tolist() == [2]
@@ -158,3 +159,113 @@ def test_epoch_index_sampler_is_deterministic_and_shards():
     parts = [EpochIndexSampler(10, seed=3, num_replicas=3, rank=r) for r in range(3)]
     got = [i for p in parts for _, i in p]
     assert len(got) == 12 and set(got) == set(range(10)) and all(len(p) == 4 for p in parts)
+
+
+# ------------------------------------------------------------------------- masks through worker queues
+def _random_target(g: np.random.Generator, n: int, H: int = 50, W: int = 70) -> dict:
+    masks = np.zeros((n, H, W), np.uint8)
+    for i in range(n):
+        y0, x0 = g.integers(0, H - 5), g.integers(0, W - 5)
+        masks[i, y0 : y0 + g.integers(1, H - y0), x0 : x0 + g.integers(1, W - x0)] = g.random() < 0.95
+        masks[i, y0, x0] = 1
+    parts = masks * (g.random((n, H, W)) < 0.3)
+    boxes = np.stack([box_from_mask(m.astype(bool)) for m in masks]) if n else np.zeros((0, 4), np.float32)
+    return {
+        "boxes": torch.as_tensor(boxes),
+        "labels": torch.ones(n, dtype=torch.int64),
+        "masks": torch.from_numpy(masks),
+        "part_masks": torch.from_numpy(parts.astype(np.uint8)),
+        "image_id": torch.tensor(3),
+        "sample_stats": {"edit/edited": 1},
+    }
+
+
+def _assert_same_target(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys()
+    for k, v in a.items():
+        assert torch.equal(v, b[k]) if isinstance(v, torch.Tensor) else v == b[k], k
+
+
+def test_packed_masks_unpack_to_the_same_target_with_fewer_bytes():
+    from datamodules.sample import pack_masks, unpack_batch, unpack_masks
+
+    g = np.random.default_rng(0)
+    for n in (0, 1, 6):
+        t = _random_target(g, n)
+        packed = pack_masks(t)
+        assert "masks" not in packed and "part_masks" not in packed
+        _assert_same_target(unpack_masks(packed), t)
+        if n:
+            full = t["masks"].numel() + t["part_masks"].numel()
+            assert packed["packed_masks"].numel() + packed["packed_part_masks"].numel() < full
+    # Boxes that do not bound their masks (a dataset's own boxes): those masks travel whole, still exact.
+    t = _random_target(g, 3)
+    t["boxes"][1] = torch.tensor([0.0, 0.0, 2.0, 2.0])
+    t["masks"][1, -1, -1] = 1
+    packed = pack_masks(t)
+    assert packed["packed_windows"][1] == (0, 0, 70, 50)
+    _assert_same_target(unpack_masks(packed), t)
+    # A target without masks, and batches: unpacking is a no-op on what was never packed.
+    bare = {"boxes": torch.zeros(0, 4)}
+    assert pack_masks(bare) is bare and unpack_masks(bare) is bare
+    images = [torch.zeros(3, 50, 70, dtype=torch.uint8)]
+    out_images, out_targets = unpack_batch((images, [packed]))
+    assert out_images is images
+    _assert_same_target(out_targets[0], t)
+
+
+class _MaskDataset(torch.utils.data.Dataset):
+    """Targets with random masks, the same for a key whatever the process (module level: picklable)."""
+
+    def __len__(self):
+        return 4
+
+    def __getitem__(self, key):
+        epoch, index = key
+        t = _random_target(np.random.default_rng([epoch, index]), 1 + index)
+        return torch.full((3, 50, 70), index, dtype=torch.uint8), t
+
+
+@pytest.mark.slow
+def test_a_fit_with_workers_trains_on_the_masks_the_dataset_made():
+    import lightning as L
+
+    from datamodules.datamodule import VUSDataModule
+
+    class Recorder(L.LightningModule):
+        def __init__(self):
+            super().__init__()
+            self.w = torch.nn.Parameter(torch.zeros(1))
+            self.seen = []
+
+        def training_step(self, batch, batch_idx):
+            self.seen.append(batch)
+            return (self.w * 0).sum() + self.w.sum() ** 2
+
+        def configure_optimizers(self):
+            return torch.optim.SGD(self.parameters(), lr=0.1)
+
+    dm = VUSDataModule(train=_MaskDataset, batch_size=2, num_workers=1, shuffle=False)
+    model = Recorder()
+    trainer = L.Trainer(
+        max_steps=2,
+        accelerator="cpu",
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+    )
+    trainer.fit(model, datamodule=dm)
+    assert len(model.seen) == 2
+    ds = _MaskDataset()
+    for b, (images, targets) in enumerate(model.seen):
+        for j, (image, target) in enumerate(zip(images, targets, strict=True)):
+            ref_image, ref_target = ds[(0, 2 * b + j)]
+            assert torch.equal(image, ref_image)
+            _assert_same_target(target, ref_target)
+    # What crossed the worker queue was packed (the DataModule unpacked it after the transfer).
+    _, packed = next(iter(dm.train_dataloader()))
+    assert "packed_windows" in packed[0] and "masks" not in packed[0]
+    # Outside a Trainer the same loader yields full masks as they are.
+    images, targets = next(iter(VUSDataModule(train=_MaskDataset, num_workers=1, shuffle=False).train_dataloader()))
+    assert "masks" in targets[0] and "packed_windows" not in targets[0]

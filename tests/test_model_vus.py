@@ -277,6 +277,28 @@ def test_transform_resizes_part_masks_like_masks_and_pastes_back():
     )
 
 
+def test_uint8_images_are_the_float_images_scaled():
+    """The datasets hand on uint8 images; the network's transform scales them on the device."""
+    model = light_model().eval()
+    g = torch.Generator().manual_seed(3)
+    u8 = [torch.randint(0, 256, (3, 70, 90), dtype=torch.uint8, generator=g) for _ in range(2)]
+    as_float = [im.float() / 255.0 for im in u8]
+    a, _ = model.transform(u8)
+    b, _ = model.transform(as_float)
+    assert a.tensors.dtype == torch.float32 and a.image_sizes == b.image_sizes
+    torch.testing.assert_close(a.tensors, b.tensors, rtol=0, atol=1e-6)
+    with torch.no_grad():
+        pa, pb = model(u8), model(as_float)
+    for x, y in zip(pa, pb, strict=True):
+        assert x.keys() == y.keys() and torch.equal(x["labels"], y["labels"])
+        torch.testing.assert_close(x["boxes"], y["boxes"], rtol=0, atol=1e-3)
+    model.train()
+    images, targets = tiny_batch(2)
+    u8_images = [(im * 255).round().to(torch.uint8) for im in images]
+    losses = model(u8_images, targets)
+    assert all(torch.isfinite(v) for v in losses.values())
+
+
 def test_persons_and_degenerate_boxes_are_dropped():
     model = light_model()
     _, targets = tiny_batch(1)

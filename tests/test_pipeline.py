@@ -87,7 +87,8 @@ def test_reduced_decode_gives_the_same_labels_and_nearly_the_same_pixels(world):
                 assert torch.equal(ta[k], tb[k]), (epoch, i, k)
             assert ta["sample_stats"] == tb["sample_stats"]
             edited += int((ta["labels"] == 2).sum())
-            diff = (ia - ib).abs() * 255
+            assert ia.dtype == ib.dtype == torch.uint8
+            diff = (ia.float() - ib.float()).abs()
             assert ia.shape == ib.shape == (3, 256, 320)
             assert 0 < float(diff.mean()) < 2.0  # another downsampling filter, not another image
     assert edited > 0  # the labels compared include edited cars

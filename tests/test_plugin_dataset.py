@@ -52,7 +52,7 @@ def test_one_class_and_one_config_make_a_datamodule():
     dm = instantiate(OmegaConf.create(DATA_YAML))
     dm.setup("fit")
     images, targets = next(iter(dm.train_dataloader()))
-    assert len(images) == 2 and images[0].shape == (3, 30, 40) and images[0].dtype == torch.float32
+    assert len(images) == 2 and images[0].shape == (3, 30, 40) and images[0].dtype == torch.uint8
     t = targets[0]
     assert t["labels"].tolist() == [2] and t["masks"].shape == (1, 30, 40) and t["part_masks"].shape == (1, 30, 40)
     # flip_prob=1: the door moves from front-left to front-right, the part from the left to the right side.

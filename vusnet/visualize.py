@@ -1,6 +1,6 @@
 """Overlays of network inputs, targets and predictions (tensors) with :mod:`augment.overlay`, the one drawer.
 
-Callers pass an image (3, H, W) float in [0, 1] (a network input) or (H, W, 3) uint8 RGB, and
+Callers pass an image (3, H, W) float in [0, 1] or uint8 (a network input) or (H, W, 3) uint8 RGB, and
 per-instance tensors or arrays in that image's pixels.
 """
 
@@ -32,7 +32,7 @@ def _np(x) -> np.ndarray:
 
 
 def to_uint8_rgb(image) -> np.ndarray:
-    """(3, H, W) float in [0, 1] or (H, W, 3) uint8 -> contiguous (H, W, 3) uint8 RGB copy."""
+    """(3, H, W) float in [0, 1] or uint8, or (H, W, 3) uint8 -> contiguous (H, W, 3) uint8 RGB copy."""
     a = _np(image)
     if a.ndim == 3 and a.shape[0] == 3 and a.shape[-1] != 3:
         a = a.transpose(1, 2, 0)
@@ -56,7 +56,7 @@ def draw_instances(
     """Draw instances on a copy of ``image`` (:func:`augment.overlay.draw_instances` on tensors).
 
     Args:
-        image: (3, H, W) float in [0, 1] or (H, W, 3) uint8 RGB.
+        image: (3, H, W) float in [0, 1] or uint8, or (H, W, 3) uint8 RGB.
         boxes: (N, 4) xyxy pixels; labels: (N,) category ids (1 car, 2 car_uncommon, 3 person).
         masks, part_masks: (N, H, W) or (N, 1, H, W), binary or probabilities (``mask_thresh``).
         states: (N, 12) in [0, 1]; shown for car_uncommon instances. scores: (N,) shown when given.

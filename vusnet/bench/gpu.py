@@ -66,14 +66,14 @@ def _loader(dataset, workers: int, batch_size: int, seed: int, pin: bool):
 
     from datamodules.augmented import EpochIndexSampler
     from datamodules.datamodule import WorkerLoader, _worker_init
-    from datamodules.sample import collate
+    from datamodules.sample import collate, collate_packed
 
     return WorkerLoader(
         dataset,
         batch_size=batch_size,
         sampler=EpochIndexSampler(len(dataset), shuffle=True, seed=seed),
         num_workers=workers,
-        collate_fn=collate,
+        collate_fn=collate_packed if workers > 0 else collate,  # as VUSDataModule's workers in a fit
         pin_memory=pin,
         persistent_workers=workers > 0,
         prefetch_factor=4 if workers > 0 else None,
@@ -92,10 +92,18 @@ def _batches(loader):
 
 
 def _to(device, images, targets):
+    """The batch on ``device``: uint8 images and packed masks cross, the masks are unpacked there (what
+    ``VUSDataModule.on_after_batch_transfer`` does in a fit)."""
+    from datamodules.sample import unpack_masks
+
     images = [im.to(device, non_blocking=True) for im in images]
-    keys = ("boxes", "labels", "masks", "part_masks", "states")
-    targets = [{k: t[k].to(device, non_blocking=True) for k in keys if k in t} for t in targets]
-    return images, targets
+    keys = ("boxes", "labels", "masks", "part_masks", "states", "packed_masks", "packed_part_masks")
+    moved = []
+    for t in targets:
+        d = {k: t[k].to(device, non_blocking=True) for k in keys if k in t}
+        d.update({k: t[k] for k in ("packed_windows", "packed_size") if k in t})
+        moved.append(unpack_masks(d))
+    return images, moved
 
 
 def run(

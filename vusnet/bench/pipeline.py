@@ -109,7 +109,12 @@ def _keys(dataset, epochs: int) -> list[tuple[int, int]]:
 def _one_pass(dataset, keys, batch_size: int) -> tuple[float, dict[str, float], list]:
     """Wall ms of the pass, mean ms per sample of each stage, and the (image, target) pairs."""
     from datamodules.augmented import PIPELINE_STAGES
-    from datamodules.sample import collate, to_tensors
+    from datamodules.sample import to_tensors
+
+    try:  # what workers run in a fit (packed masks); a baseline tree from before it has plain collate
+        from datamodules.sample import collate_packed as collate
+    except ImportError:
+        from datamodules.sample import collate
 
     sums = dict.fromkeys(PIPELINE_STAGES, 0.0)
     items = []
@@ -128,6 +133,15 @@ def _one_pass(dataset, keys, batch_size: int) -> tuple[float, dict[str, float], 
             batch = []
     wall = (time.perf_counter() - t_pass) * 1e3
     return wall, {k: v / len(keys) for k, v in sums.items()}, items
+
+
+def _mean_abs_diff_grey(a, b) -> float:
+    """Mean absolute difference of two images in grey levels (uint8 tensors, or float in [0, 1] from a
+    baseline whose datasets still handed on float images)."""
+    import torch
+
+    a, b = (x.float() if x.dtype == torch.uint8 else x.float() * 255 for x in (a, b))
+    return float((a - b).abs().mean())
 
 
 def _digest(items) -> str:
@@ -249,11 +263,17 @@ def time_variants(variants, passes: int) -> dict[str, dict]:
 
 
 def time_workers(dataset, keys, workers: int, batch_size: int) -> dict:
-    """Samples/s of a DataLoader with ``workers`` processes (second pass; the first warms them up)."""
+    """Samples/s of a DataLoader with ``workers`` processes (second pass; the first warms them up). The
+    workers hand on packed masks, as ``VUSDataModule``'s do in a fit; their unpacking runs on the training
+    device after the transfer and is not timed here."""
     import torch
 
     from datamodules.datamodule import WorkerLoader, _worker_init
-    from datamodules.sample import collate
+
+    try:
+        from datamodules.sample import collate_packed as collate
+    except ImportError:  # a baseline tree from before packed masks
+        from datamodules.sample import collate
 
     loader = WorkerLoader(
         dataset,
@@ -356,9 +376,7 @@ def run(
                     "labels_identical": ours["label_digest"] == t["label_digest"],
                 }
                 if t.get("_pixels") is not None:
-                    diffs = [
-                        (a - b).abs().mean().item() * 255 for a, b in zip(ours["_pixels"], t["_pixels"], strict=True)
-                    ]
+                    diffs = [_mean_abs_diff_grey(a, b) for a, b in zip(ours["_pixels"], t["_pixels"], strict=True)]
                     comp["mean_abs_pixel_diff"] = float(np.mean(diffs))
                 result["comparisons"].append(comp)
             if size == _sizes(sizes)[0] and aug == "vus":

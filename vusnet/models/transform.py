@@ -14,13 +14,21 @@ from torchvision.models.detection.transform import GeneralizedRCNNTransform
 
 
 class VUSTransform(GeneralizedRCNNTransform):
-    """``GeneralizedRCNNTransform`` that also resizes ``part_masks`` and pastes predicted part masks.
+    """``GeneralizedRCNNTransform`` that takes uint8 images, resizes ``part_masks`` and pastes part masks.
+
+    Images: (3, H, W) float in [0, 1] or uint8 in [0, 255] (what the datasets hand on: a quarter of the
+    bytes through the DataLoader queue and the host-to-device copy; the conversion runs on the device).
 
     Training: ``target['part_masks']`` (N, H, W) is resized with exactly the same interpolation as
     ``target['masks']`` (both are stacked and resized in one call), so a part mask stays inside its
     instance mask at every scale. Inference: ``result['part_masks']`` (N, 1, M, M) probabilities in the
     RoI frame are pasted into the original image like ``masks`` -> (N, 1, H0, W0) float in [0, 1].
     """
+
+    def normalize(self, image: Tensor) -> Tensor:
+        if image.dtype == torch.uint8:
+            image = image.float().div_(255.0)
+        return super().normalize(image)
 
     def resize(self, image: Tensor, target: dict[str, Tensor] | None = None):
         if target is None or "part_masks" not in target:

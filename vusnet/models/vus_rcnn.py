@@ -93,7 +93,7 @@ class VUSMaskRCNN(GeneralizedRCNN):
             aux (``main`` for a single-backbone pre-training checkpoint).
         With no file given the network stays randomly initialised and a warning says so.
 
-    Inputs: ``images`` list of (3, H, W) float in [0, 1]; ``targets`` (training) list of dicts with
+    Inputs: ``images`` list of (3, H, W) float in [0, 1] or uint8; ``targets`` (training) list of dicts with
     ``boxes`` (N, 4) float32 xyxy pixels, ``labels`` (N,) int64, ``masks`` (N, H, W) uint8,
     ``part_masks`` (N, H, W) uint8 (with ``part_head``), ``states`` (N, 12) float32 (with a state head).
 
