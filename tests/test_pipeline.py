@@ -132,7 +132,9 @@ def test_pipeline_benchmark_on_a_tiny_tree(world):
     assert configs[("none", "reduced")]["uncommon_per_sample"] == 0
     assert configs[("vus", "reduced")]["uncommon_per_sample"] > 0
     assert all(c["labels_identical"] for c in result["comparisons"]) and len(result["comparisons"]) == 2
-    assert [w["workers"] for w in result["workers"]] == [1] and result["workers"][0]["samples_per_s"] > 0
+    rows = {w["handoff"]: w for w in result["workers"]}
+    assert [w["workers"] for w in result["workers"]] == [1, 1] and set(rows) == {"now", "before"}
+    assert all(w["samples_per_s"] > 0 for w in rows.values()) and rows["now"]["speedup"] > 0
     report(result)
 
 

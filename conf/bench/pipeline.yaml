@@ -13,6 +13,7 @@ passes: 3
 workers: "1,2"
 batch_size: 2
 compare_decode: true
+compare_handoff: true
 baseline: ""
 seed: 0
 out: ""

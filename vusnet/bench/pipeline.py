@@ -19,12 +19,14 @@ project (e.g. the code before a change, with this file copied in), run by :func:
 with the full decode. Every variant's labels (all target tensors but the image) are compared by digest.
 ``workers=1,2``
 then times a DataLoader (``datamodules.datamodule.WorkerLoader``, batch ``batch_size``) with that many
-worker processes over the same samples (wall time of a second pass; persistent workers), for the scaling.
+worker processes over the same samples (wall time of a second pass; persistent workers), for the scaling;
+``compare_handoff=true`` times, in turn with it, the hand-off of the code before (float32 image and
+full-frame masks through the worker queue, instead of the uint8 image and packed masks).
 
 Options (``key=value``): ``root``, ``split`` (train), ``images`` (8), ``cars`` (10), ``sizes``
 (``1333x1068,846x677``), ``augments`` (``none,vus,vus_vhi``), ``epochs`` (2), ``passes`` (3), ``workers``
-(``1,2``; empty: none), ``batch_size`` (2), ``compare_decode`` (true), ``baseline``, ``seed`` (0), ``out``
-(JSON).
+(``1,2``; empty: none), ``batch_size`` (2), ``compare_decode`` (true), ``baseline``, ``seed`` (0),
+``compare_handoff`` (true), ``out`` (JSON).
 :func:`run` takes the same as keyword arguments and returns the result dict.
 """
 
@@ -108,13 +110,12 @@ def _keys(dataset, epochs: int) -> list[tuple[int, int]]:
 
 def _one_pass(dataset, keys, batch_size: int) -> tuple[float, dict[str, float], list]:
     """Wall ms of the pass, mean ms per sample of each stage, and the (image, target) pairs."""
+    from datamodules import sample as samples
     from datamodules.augmented import PIPELINE_STAGES
     from datamodules.sample import to_tensors
 
-    try:  # what workers run in a fit (packed masks); a baseline tree from before it has plain collate
-        from datamodules.sample import collate_packed as collate
-    except ImportError:
-        from datamodules.sample import collate
+    # What workers run in a fit (packed masks); a baseline tree from before it has the plain collate.
+    collate = getattr(samples, "collate_packed", samples.collate)
 
     sums = dict.fromkeys(PIPELINE_STAGES, 0.0)
     items = []
@@ -262,19 +263,45 @@ def time_variants(variants, passes: int) -> dict[str, dict]:
     return out
 
 
-def time_workers(dataset, keys, workers: int, batch_size: int) -> dict:
-    """Samples/s of a DataLoader with ``workers`` processes (second pass; the first warms them up). The
-    workers hand on packed masks, as ``VUSDataModule``'s do in a fit; their unpacking runs on the training
-    device after the transfer and is not timed here."""
+class FloatImages:
+    """A dataset's samples with the image as float32 in [0, 1], as the datasets handed them on before uint8
+    images (the ``handoff=before`` rows: with :func:`datamodules.sample.collate`, full masks too)."""
+
+    def __init__(self, dataset):
+        self.dataset = dataset
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, key):
+        import torch
+
+        image, target = self.dataset[key]
+        return (image.float().div_(255.0) if image.dtype == torch.uint8 else image), target
+
+
+#: How samples cross the worker queue: ``now`` = uint8 image and packed masks (what a fit's workers hand
+#: on); ``before`` = float32 image and full-frame masks (the code before either).
+HANDOFFS = ("now", "before")
+
+
+def time_workers(dataset, keys, workers: int, batch_size: int, handoff: str = "now") -> dict:
+    """Samples/s of a DataLoader with ``workers`` processes (second pass; the first warms them up).
+
+    ``handoff`` (:data:`HANDOFFS`): ``now`` hands on packed masks, as ``VUSDataModule``'s workers do in a
+    fit (their unpacking runs on the training device after the transfer and is not timed here);
+    ``before`` the float32 image and full masks, through :class:`FloatImages`.
+    """
     import torch
 
+    from datamodules import sample
     from datamodules.datamodule import WorkerLoader, _worker_init
 
-    try:
-        from datamodules.sample import collate_packed as collate
-    except ImportError:  # a baseline tree from before packed masks
-        from datamodules.sample import collate
-
+    collate = sample.collate
+    if handoff == "now":
+        collate = getattr(sample, "collate_packed", collate)  # plain in a baseline tree from before
+    else:
+        dataset = FloatImages(dataset)
     loader = WorkerLoader(
         dataset,
         batch_size=batch_size,
@@ -293,6 +320,24 @@ def time_workers(dataset, keys, workers: int, batch_size: int) -> dict:
     del loader
     torch.set_num_threads(1)
     return {"workers": workers, "samples_per_s": rates[0], "samples_per_s_per_worker": rates[0] / workers}
+
+
+def worker_rows(dataset, keys, workers: int, batch_size: int, rounds: int, compare: bool) -> list[dict]:
+    """:func:`time_workers` rows of ``workers`` processes, ``rounds`` times (median), handoffs taking turns
+    when ``compare`` (then the ``now`` row has ``speedup``: the median of per-round ratios)."""
+    handoffs = HANDOFFS if compare else HANDOFFS[:1]
+    rates: dict[str, list[float]] = {h: [] for h in handoffs}
+    for _ in range(max(1, rounds)):
+        for h in handoffs:
+            rates[h].append(time_workers(dataset, keys, workers, batch_size, h)["samples_per_s"])
+    rows = []
+    for h in handoffs:
+        rate = median(rates[h])
+        row = {"workers": workers, "handoff": h, "samples_per_s": rate, "samples_per_s_per_worker": rate / workers}
+        if h == "now" and compare:
+            row["speedup"] = median([a / b for a, b in zip(rates["now"], rates["before"], strict=True)])
+        rows.append(row)
+    return rows
 
 
 def _sizes(text: str) -> list[tuple[int, int]]:
@@ -319,6 +364,7 @@ def run(
     compare_decode: bool = True,
     baseline: str | None = None,
     seed: int = 0,
+    compare_handoff: bool = True,
 ) -> dict:
     """The benchmark (see the module docstring); returns the result dict (what ``out=`` writes)."""
     import cv2
@@ -381,9 +427,8 @@ def run(
                 result["comparisons"].append(comp)
             if size == _sizes(sizes)[0] and aug == "vus":
                 for w in worker_counts:
-                    result["workers"].append(
-                        {"size": list(size), "augment": aug, **time_workers(ds, keys, w, batch_size)}
-                    )
+                    for row in worker_rows(ds, keys, w, batch_size, passes, compare_handoff):
+                        result["workers"].append({"size": list(size), "augment": aug, **row})
     result["load_avg_1min_end"] = os.getloadavg()[0]
     return result
 
@@ -419,16 +464,18 @@ def report(result: dict) -> None:
             ],
         )
     if result["workers"]:
-        print(f"\nDataLoader scaling ({result['cpu_count']} cores on the machine):")
+        print(f"\nDataLoader scaling ({result['cpu_count']} cores on the machine; handoff: {', '.join(HANDOFFS)}):")
         print_table(
-            ["size", "augment", "workers", "samples/s", "per worker"],
+            ["size", "augment", "workers", "handoff", "samples/s", "per worker", "speed-up"],
             [
                 [
                     f"{w['size'][0]}x{w['size'][1]}",
                     w["augment"],
                     w["workers"],
+                    w.get("handoff", "now"),
                     w["samples_per_s"],
                     w["samples_per_s_per_worker"],
+                    w.get("speedup", "-"),
                 ]
                 for w in result["workers"]
             ],
@@ -454,6 +501,7 @@ DEFAULTS = {
     "compare_decode": True,
     "baseline": "",
     "seed": 0,
+    "compare_handoff": True,
     "out": "",
 }
 
