@@ -271,6 +271,42 @@ def test_relighting_follows_the_light(scene):
     assert levels[0] < 110 < 140 < levels[1], levels
 
 
+def test_relighting_scales_each_pixel_and_fits_one_albedo_per_part(scene):
+    """The warped colours change by a ratio of the shading model: a darker decal on the door stays the same
+    fraction of the paint's radiance, and a glint on a few pixels does not set the panel's albedo."""
+    from augment.edit.movable import relight_moved, render_opened
+    from augment.shading import EnvMap, srgb_to_linear
+
+    car = scene.cars[0]
+    opened = render_opened(car, DOOR_OPEN, scene.K, *scene.size)
+    rows, cols = np.nonzero(opened.moved & ~opened.raster.backface)
+    R = pose_to_rt(car.pose)[0]
+    left = np.asarray(car.parts.frame["left"], float)
+    # The sun along the closed door's outward normal: the door turns away from it and darkens.
+    sun = EnvMap(np.full((16, 32, 3), 0.05, np.float32), sun_direction=R @ left, sun_irradiance=[3, 3, 3])
+    rgb = np.full((rows.size, 3), 160.0, np.float32)
+    decal = (np.arange(rows.size) % 7) == 0
+    rgb[decal] = 90.0
+    out = relight_moved(rgb, rows, cols, car, opened, sun)
+    lin_in, lin_out = srgb_to_linear(rgb.astype(np.uint8)), srgb_to_linear(out.astype(np.uint8))
+    assert np.median(out[~decal, 0]) < 130  # the panel changed
+    # Pixel by pixel, against a paint neighbour on the same face (shading is smooth over a face).
+    face = opened.raster.face_id[rows, cols]
+    ratios = []
+    for f in np.unique(face[decal]):
+        d, p = np.flatnonzero(decal & (face == f)), np.flatnonzero(~decal & (face == f))
+        if p.size:
+            ratios.append((lin_out[d, 0].mean() / lin_out[p, 0].mean()) / (lin_in[d, 0].mean() / lin_in[p, 0].mean()))
+    assert len(ratios) > 5
+    np.testing.assert_allclose(np.median(ratios), 1.0, atol=0.05)
+    # A glint on 2% of the pixels leaves the others as they were without it (one albedo per part).
+    glint = rgb.copy()
+    glint[(np.arange(rows.size) % 50) == 1] = 255.0
+    keep = (np.arange(rows.size) % 50) != 1
+    shifted = relight_moved(glint, rows, cols, car, opened, sun)[keep, 0] - out[keep, 0]
+    assert np.abs(np.median(shifted)) <= 3.0
+
+
 def test_real_models_with_fixture_parts_open_a_door(real_instances, real_parts_dir):
     """Real ApolloCar3D models, real poses, the hand-made part fixtures where they exist and the automatic
     annotation for the other models: an opened door stays a car."""

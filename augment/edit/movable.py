@@ -129,6 +129,22 @@ def render_opened(
 #: clear-coated paint (glossy: the environment's reflection moves over the panel as it turns).
 PAINT_SPECULAR = 0.05
 PAINT_ROUGHNESS = 0.3
+#: Bounds of the shading ratio carried onto a pixel (a model that predicts near-black for a lit pixel must
+#: not blow it up or crush it).
+RELIGHT_RATIO = (0.05, 20.0)
+
+
+def _gouraud_normals(data: ModelData, tri: np.ndarray, fid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sorted vertex ids of faces ``tri`` and their model-frame unit normals; a vertex whose adjacent faces
+    cancel gets the normal of a visible face it belongs to."""
+    vids, inv = np.unique(tri.ravel(), return_inverse=True)
+    normals = data.vertex_normals[vids].copy()
+    bad = np.linalg.norm(normals, axis=1) < 0.5
+    if bad.any():
+        face_n = np.repeat(data.face_normals[fid], 3, axis=0)
+        slot = np.nonzero(bad[inv])[0]
+        normals[inv[slot]] = face_n[slot]
+    return vids, normals
 
 
 def relight_moved(
@@ -137,12 +153,17 @@ def relight_moved(
     """Re-shade the moved part's outer-side pixels for their new orientation.
 
     The warp (eqs. 1-4) carries each surface point's colour from the closed image, lit as the part faced
-    before it turned. Under the scene's environment map and a paint material (diffuse + GGX/Fresnel
-    specular, ``augment.shading.shade``) the closed colour gives the point's albedo,
-    ``(L - S(n)) / D(n)`` with ``D`` the diffuse and ``S`` the specular radiance at its closed normal
-    ``n``, and the pixel changes by the model's change at the turned normal ``R n``:
-    ``L + albedo (D(R n) - D(n)) + S(R n) - S(n)`` (``R`` the part's rotation; both normals in the camera
-    frame, turned towards the camera; an unturned part is left exactly as it was).
+    before it turned. Under the scene's environment map a clear-coated paint (diffuse + GGX/Fresnel
+    specular, ``augment.shading.shade``) shows ``L = a D(n) + S(n)``: ``D`` the diffuse radiance of a white
+    surface, ``S`` the coat's glossy reflection. The albedo ``a`` (RGB) of each moved part is fitted to all
+    of its warped colours by least squares, ``sum D (L - S) / sum D^2`` per channel (one paint per panel:
+    a glint, a hole filled by KNN or a mis-warped pixel does not set its own albedo). Each pixel is then
+    multiplied by the model's ratio at the turned against the closed normal,
+    ``L' = L (a D(R n) + S(R n)) / (a D(n) + S(n))``, bounded by :data:`RELIGHT_RATIO`. A ratio scales the
+    warp's error with the pixel's level, where an additive change would carry the closed image's error
+    unscaled into a darker result. Normals are the split mesh's smooth vertex normals; the model is
+    evaluated at the part's vertices (view directions of the closed and the opened pose) and interpolated
+    over each face (Gouraud). An unturned part is left exactly as it was.
 
     Args:
         rgb: (N, 3) float sRGB 0-255 warped colours of the pixels (``rows``, ``cols``) of ``opened``'s crop.
@@ -152,34 +173,44 @@ def relight_moved(
     """
     data = model_data(car)
     R, _ = pose_to_rt(car.pose)
-    # Normals are per face, so the model is evaluated once per face (at its pixels' mean view direction).
-    faces, pixel_face = np.unique(opened.raster.face_id[rows, cols], return_inverse=True)
-    ray = np.stack([cols + opened.crop.x0 - opened.K_full[0, 2], rows + opened.crop.y0 - opened.K_full[1, 2]], 1)
-    ray = np.c_[ray / np.array([opened.K_full[0, 0], opened.K_full[1, 1]]), np.ones(len(rows))]
-    view = np.zeros((len(faces), 3))
-    np.add.at(view, pixel_face, -ray / np.linalg.norm(ray, axis=1, keepdims=True))
-    view /= np.maximum(np.linalg.norm(view, axis=1, keepdims=True), 1e-12)
-    n_closed = data.face_normals[faces] @ R.T
+    fid = opened.raster.face_id[rows, cols]
+    bary = opened.raster.bary[rows, cols].astype(np.float64)
+    tri = data.faces[fid]
+    vids, n_model = _gouraud_normals(data, tri, fid)
+    n_closed = n_model @ R.T
     n_open = n_closed.copy()
-    part = data.face_part[faces]
     for m in opened.motions:
-        sel = part == PART_INDEX[m.part]
+        sel = np.isin(vids, data.part_vertices[m.part])
         R_o, _ = part_rotation(car, m)
-        n_open[sel] = data.face_normals[faces[sel]] @ R_o.T @ R.T
-    # Facing the camera in the opened pose decides the sign of both normals.
-    sign = np.where(np.sum(n_open * view, axis=1) < 0, -1.0, 1.0)[:, None]
+        n_open[sel] = n_model[sel] @ R_o.T @ R.T
 
-    def diffuse_and_specular(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def diffuse_and_specular(n: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        view = -points / np.maximum(np.linalg.norm(points, axis=1, keepdims=True), 1e-12)
         spec = shade(n, view, 0.0, env, specular=PAINT_SPECULAR, roughness=PAINT_ROUGHNESS)
-        white = shade(n, view, 1.0, env, specular=PAINT_SPECULAR, roughness=PAINT_ROUGHNESS)
-        return (white - spec)[pixel_face], spec[pixel_face]
+        return shade(n, view, 1.0, env, specular=PAINT_SPECULAR, roughness=PAINT_ROUGHNESS) - spec, spec
 
-    d0, s0 = diffuse_and_specular(n_closed * sign)
-    d1, s1 = diffuse_and_specular(n_open * sign)
-    closed = srgb_to_linear(np.clip(rgb, 0, 255))
-    albedo = np.clip((closed - s0) / np.maximum(d0, 1e-4), 0.0, 1.0)
-    # What the model does not explain (clipped albedo, texture, shadows) is carried over unchanged.
-    return linear_to_srgb(closed + (albedo * d1 + s1) - (albedo * d0 + s0)).astype(np.float32)
+    d0, s0 = diffuse_and_specular(n_closed, opened.vertices_closed[vids])
+    d1, s1 = diffuse_and_specular(n_open, opened.vertices_open[vids])
+    slot = np.searchsorted(vids, tri)  # (N, 3) rows of vids
+
+    def at_pixels(x: np.ndarray) -> np.ndarray:
+        return np.einsum("nk,nkc->nc", bary, x[slot])
+
+    D0, S0, D1, S1 = at_pixels(d0), at_pixels(s0), at_pixels(d1), at_pixels(s1)
+    closed = srgb_to_linear(np.clip(rgb, 0, 255)).astype(np.float64)
+    out = closed.copy()
+    part = data.face_part[fid]
+    for m in opened.motions:
+        q = np.flatnonzero(part == PART_INDEX[m.part])
+        if q.size == 0:
+            continue
+        fit = np.sum(D0[q] * (closed[q] - S0[q]), axis=0) / np.maximum(np.sum(D0[q] ** 2, axis=0), 1e-12)
+        albedo = np.clip(fit, 0.0, 1.0)
+        m0 = albedo * D0[q] + S0[q]
+        m1 = albedo * D1[q] + S1[q]
+        ratio = np.where(m0 > 1e-6, m1 / np.maximum(m0, 1e-6), 1.0)
+        out[q] = closed[q] * np.clip(ratio, *RELIGHT_RATIO)
+    return linear_to_srgb(out).astype(np.float32)
 
 
 # ------------------------------------------------------------------------------------------- eqs. 3-4

@@ -22,7 +22,7 @@ import numpy as np
 
 from augment.camera import pose_to_rt
 from augment.parts import PartAnnotation
-from augment.raster import Raster, rasterize
+from augment.raster import Raster, rasterize, vertex_normals
 from augment.vocab import PART_NAMES
 
 #: Index of each part name in ``PART_NAMES``; ``ModelData.face_part`` stores these (-1 = body).
@@ -92,6 +92,9 @@ class ModelData:
         part_faces: name -> (N,) int64 face ids of the part.
         part_vertices: name -> (M,) int64 indices into ``vertices`` that belong only to this part.
         face_normals: (F, 3) float64 unit outward-ish normals ``(v1 - v0) x (v2 - v0)`` in the model frame.
+        vertex_normals: (V', 3) float64 unit area-weighted normals of the split mesh, model frame (a part's
+            vertices average only that part's faces, so they turn rigidly with it); zero where the adjacent
+            faces cancel.
         centre: (3,) float64 bounding-box centre of the model, model frame.
     """
 
@@ -101,6 +104,7 @@ class ModelData:
     part_faces: dict[str, np.ndarray]
     part_vertices: dict[str, np.ndarray]
     face_normals: np.ndarray
+    vertex_normals: np.ndarray
     centre: np.ndarray
 
 
@@ -144,6 +148,7 @@ def _build_model_data(vertices: np.ndarray, faces: np.ndarray, parts: PartAnnota
         part_faces=part_faces,
         part_vertices=part_vertices,
         face_normals=normals,
+        vertex_normals=vertex_normals(split, new_faces),
         centre=centre,
     )
 
