@@ -103,6 +103,13 @@ def real_parts_dir(real_models, tmp_path_factory) -> Path:
     return out
 
 
+def near(mask: np.ndarray, radius: int) -> np.ndarray:
+    """``mask`` grown by ``radius`` pixels (a square neighbourhood)."""
+    import cv2
+
+    return cv2.dilate(mask.astype(np.uint8), np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)) > 0
+
+
 def spread(items: list, n: int) -> list:
     """``n`` items spread evenly over ``items`` (all of them when there are fewer): keeps tests that loop
     over real models fast whatever the number of models present."""

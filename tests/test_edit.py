@@ -22,7 +22,7 @@ from augment.edit import (
 )
 from augment.edit.scene import PART_INDEX
 from augment.vocab import CATEGORY_CAR, CATEGORY_CAR_UNCOMMON, STATE_INDEX
-from tests.conftest import spread
+from tests.conftest import near, spread
 from tests.edit_scenes import make_scene, pose_front_left
 
 DOOR_OPEN = (PartMotion("door_fl", np.deg2rad(55.0)),)
@@ -193,6 +193,25 @@ def test_lights_recolour_lamps_with_glow():
     assert (lab.part_mask == (lamps & lab.mask)).all()
 
 
+def test_a_lamp_seen_from_behind_stays_dark():
+    """Lamp faces that show their back (a lamp seen from inside the body, through an opening) do not light
+    up: the same taillights with their winding reversed are left as they are and not labelled lit."""
+    scene = make_scene([pose_front_left(heading=0.9, z=7.0)])
+    car = scene.cars[0]
+    faces = car.faces.copy()
+    lamp_faces = np.concatenate([car.parts.parts[n].faces for n in ("taillight_left", "taillight_right")])
+    faces[lamp_faces] = faces[lamp_faces][:, ::-1]
+    flipped = replace(scene, cars=[replace(car, faces=faces)])
+    raster = render_scene(flipped)
+    own = raster.face_id >= 0
+    is_lamp = np.zeros(own.shape, bool)
+    is_lamp[own] = np.isin(raster.face_id[own], lamp_faces)
+    assert is_lamp.sum() > 20 and raster.backface[is_lamp].all()
+    res = edit_scene(flipped, np.random.default_rng(0), EditConfig(), edits=[CarEdit(0, (), ("taillight_stop",))])
+    assert (res.image[is_lamp] == flipped.image[is_lamp]).all()
+    assert all(lab.states[STATE_INDEX["taillight_stop"]] == 0 for lab in res.labels)
+
+
 def test_reverse_side_opening_and_envmap():
     # rear-left view: the opened door swings towards the camera showing its inside
     scene = make_scene([pose_front_left(heading=0.3, z=8.0)])
@@ -231,7 +250,7 @@ def test_recorded_regions_cover_what_the_edit_wrote(scene):
     changed = np.any(res.image != scene.image, axis=2)
     written = np.any([res.regions[r] for r in REGIONS], axis=0)
     glow = changed & ~written  # a lit lamp's glow spills around the lamp, the only unrecorded change
-    assert not (glow & ~_near(res.regions["lamps"], 12)).any()
+    assert not (glow & ~near(res.regions["lamps"], 12)).any()
     assert res.regions["outer_side"].sum() > 100 and res.regions["lamps"].sum() > 0
     # the moved part's two sides are the part mask; the regions do not overlap
     moved_sides = res.regions["outer_side"] | res.regions["reverse_side"]
@@ -239,12 +258,6 @@ def test_recorded_regions_cover_what_the_edit_wrote(scene):
     total = sum(int(res.regions[r].sum()) for r in ("outer_side", "reverse_side", "opening"))
     assert total == int((res.regions["outer_side"] | res.regions["reverse_side"] | res.regions["opening"]).sum())
     assert edit_scene(scene, np.random.default_rng(0), EditConfig(), edits=[CarEdit(0, motion)]).regions is None
-
-
-def _near(mask: np.ndarray, radius: int) -> np.ndarray:
-    import cv2
-
-    return cv2.dilate(mask.astype(np.uint8), np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)) > 0
 
 
 def test_relighting_follows_the_light(scene):

@@ -15,6 +15,7 @@ from augment.vocab import LIGHT_STATE_PARTS, PART_NAMES, PART_OPEN_STATE, STATE_
 from datamodules.apollocar3d import ApolloCar3DTree, load_car_poses, read_image
 from datamodules.synthetic import build_world, ensure_world, load_pairs
 from datamodules.vus_coco import decode_segmentation
+from tests.conftest import near
 
 TINY = dict(
     num_images=4,
@@ -151,6 +152,7 @@ def test_pycocotools_loads_vus_test(world):
 def test_paired_renders(world):
     pairs = load_pairs(world)
     assert len(pairs) == 2
+    lit_any = 0
     for p in pairs:
         assert p.closed.shape == p.opened.shape == (256, 320, 3)
         assert p.opening["part"] in PART_OPEN_STATE and 0 < p.opening["angle_deg"] <= 80
@@ -160,6 +162,18 @@ def test_paired_renders(world):
         assert diff.any()
         assert not (diff & ~changed_region).any()
         assert not (p.part_mask & ~p.instance_opened).any()
+        # the third render: the opened scene with one light state of the same car on
+        if p.opening["light"] is None:
+            assert p.lit is None and p.lamp_mask is None
+            continue
+        lit_any += 1
+        assert p.opening["light"] in LIGHT_STATE_PARTS and p.lit.shape == p.opened.shape
+        assert not (p.lamp_mask & ~p.instance_opened).any()
+        brighter = p.lit.astype(int).sum(2) > p.opened.astype(int).sum(2) + 30
+        assert not (np.any(p.lit != p.opened, axis=2) & ~near(p.instance_opened, 12)).any()  # lamps and glow
+        if p.lamp_mask.sum() >= 5:
+            assert brighter[p.lamp_mask].mean() > 0.8
+    assert lit_any >= 1
 
 
 @pytest.mark.slow

@@ -312,6 +312,8 @@ def apply_car_edit(
             owner_c = state.mesh_id[sl] == i
             fid_c = state.face_id[sl]
             fp = _face_part_map(owner_c, fid_c, data.face_part)
+            # A lamp shines outwards: its back faces (the lamp seen from inside, through an opening) stay dark.
+            fp[state.backface[sl]] = -2
             depth_c = state.depth[sl]
             img_crop = image[sl]
             for lamp, colour in colours.items():

@@ -34,9 +34,12 @@ Output layout (``<out>/``)::
         instance_closed.png        that car's visible silhouette in closed.png (0/255)
         instance_opened.png        ... in opened.png
         part_mask.png              visible pixels of the opened part in opened.png
+        lit.png                    opened.png with one light state of that car on (when it has lamps)
+        lamp_mask.png              visible front faces of the lit lamps in lit.png
         opening.json               {pair_id, image_size, K, car_index, car_id, model, pose (6), part,
                                     state_item, angle_deg, angle_rad, hinge {origin, direction} (model
-                                    frame), sun_direction, sun_irradiance (camera frame), cars [{car_id, pose}]}
+                                    frame), sun_direction, sun_irradiance (camera frame), cars [{car_id, pose}],
+                                    light (the light state of lit.png, or null)}
 
 Model frame, parts and materials: ``cars.py``; pose sampling fitted to real poses: ``poses.py``; rendering:
 ``render.py``; scene sampling: ``scene.py``; writing: ``world.py``; preview sheet: ``preview.py``.

@@ -23,7 +23,14 @@ from augment.io import read_image as strict_read_image
 from augment.masks import bbox_from_mask
 from augment.parts import PartAnnotation, load_parts, save_parts
 from augment.raster import rasterize
-from augment.vocab import CATEGORIES, CATEGORY_PERSON, PART_OPEN_STATE, category_from_states
+from augment.vocab import (
+    CATEGORIES,
+    CATEGORY_PERSON,
+    LIGHT_STATE_PARTS,
+    PART_NAMES,
+    PART_OPEN_STATE,
+    category_from_states,
+)
 from datamodules.apollo_models import APOLLO_CAR_MODELS
 from datamodules.apollocar3d import CarPose, load_car_model, read_image, save_car_model, save_car_poses
 from datamodules.synthetic.cars import BODY_KINDS, make_car, real_model_materials
@@ -34,7 +41,7 @@ from datamodules.synthetic.scene import sample_scene
 log = logging.getLogger(__name__)
 
 #: Bumped when the output of the same settings changes (part of the cache key).
-WORLD_FORMAT_VERSION = 1
+WORLD_FORMAT_VERSION = 2  # 2: paired renders also light a lamp (lit.png, lamp_mask.png)
 
 _SPLIT_CODE = {"train": 0, "test": 1, "paired": 2}
 
@@ -414,6 +421,7 @@ def _paired_job(scene: Scene, index: int, pair_id: str) -> dict:
     angle = float(np.deg2rad(rng.uniform(max(lo, hi / 3), hi)))
     car.opened = {part: angle}
     opened = render_scene(scene)
+    lit = _lit_render(scene, target, index)
     hinge = car.asset.parts.parts[part].hinge
     meta = {
         "format": "vusnet-synth-pair/1",
@@ -432,8 +440,11 @@ def _paired_job(scene: Scene, index: int, pair_id: str) -> dict:
         "sun_direction": scene.env.sun_direction.tolist(),
         "sun_irradiance": scene.env.sun_irradiance.tolist(),
         "cars": [{"car_id": int(c.asset.car_id), "pose": [float(x) for x in c.pose]} for c in scene.cars],
+        "light": None if lit is None else lit[0],
     }
+    extra = {} if lit is None else {"lit": _encode_png(lit[1]), "lamp_mask": _encode_png(lit[2].astype(np.uint8) * 255)}
     return {
+        **extra,
         "split": "paired",
         "image_id": pair_id,
         "meta": meta,
@@ -443,6 +454,31 @@ def _paired_job(scene: Scene, index: int, pair_id: str) -> dict:
         "instance_opened": _encode_png(opened.instance_masks[target].astype(np.uint8) * 255),
         "part_mask": _encode_png(opened.part_masks[target].astype(np.uint8) * 255),
     }
+
+
+def _lit_render(scene: Scene, target: int, index: int) -> tuple[str, np.ndarray, np.ndarray] | None:
+    """The opened scene again with one light state of the target car on (drawn from its own seed stream, so
+    the closed and opened renders are those of a world without it): ``(item, image, lamp mask)``, the mask
+    being the lit lamps' visible front faces. None when the car has no lamp for any light state."""
+    s: WorldSettings = _WORKER["s"]
+    car = scene.cars[target]
+    have = car.asset.parts.parts
+    items = [item for item, parts in LIGHT_STATE_PARTS.items() if all(p in have for p in parts)]
+    if not items:
+        return None
+    rng = np.random.default_rng(np.random.SeedSequence([s.seed, _SPLIT_CODE["paired"], index, 2]))
+    item = str(rng.choice(items))
+    car.lights = (item,)
+    try:
+        res = render_scene(scene)
+    finally:
+        car.lights = ()
+    r = res.raster
+    ids = [PART_NAMES.index(p) for p in LIGHT_STATE_PARTS[item]]
+    own = (r.mesh_id == target) & (r.face_id >= 0) & ~r.backface
+    lamp = np.zeros(own.shape, dtype=bool)
+    lamp[own] = np.isin(car.asset.face_part[r.face_id[own]], ids)
+    return item, res.image, lamp
 
 
 # ------------------------------------------------------------------------------------------------ build
@@ -577,7 +613,9 @@ def build_world(out_dir: str | Path, progress: bool = True, overwrite: bool = Fa
         elif not r.get("skip"):
             d = out / "paired" / image_id
             d.mkdir(parents=True, exist_ok=True)
-            for key in ("closed", "opened", "instance_closed", "instance_opened", "part_mask"):
+            for key in ("closed", "opened", "instance_closed", "instance_opened", "part_mask", "lit", "lamp_mask"):
+                if key not in r:  # lit / lamp_mask: only for a car with lamps
+                    continue
                 write_bytes(d / f"{key}.png", r[key], fsync=False)
                 unsynced.append(d / f"{key}.png")
             write_json(d / "opening.json", r["meta"], indent=1, fsync=False)
@@ -670,7 +708,9 @@ def ensure_world(settings: dict | None = None, cache_root: str | Path | None = N
 @dataclass
 class PairedSample:
     """One paired render: ``closed``/``opened`` (H, W, 3) uint8 RGB of the same scene and lighting, the
-    target car's instance masks in both, the opened part's visible mask, and ``opening`` (opening.json)."""
+    target car's instance masks in both, the opened part's visible mask, and ``opening`` (opening.json).
+    ``lit``: the opened scene with the light state ``opening["light"]`` of the target car on, and
+    ``lamp_mask`` the lit lamps' visible pixels (None when the car has no lamps)."""
 
     pair_id: str
     closed: np.ndarray
@@ -679,6 +719,8 @@ class PairedSample:
     instance_opened: np.ndarray
     part_mask: np.ndarray
     opening: dict
+    lit: np.ndarray | None = None
+    lamp_mask: np.ndarray | None = None
 
 
 def load_pair(pair_dir: str | Path) -> PairedSample:
@@ -702,6 +744,8 @@ def load_pair(pair_dir: str | Path) -> PairedSample:
         instance_opened=mask("instance_opened"),
         part_mask=mask("part_mask"),
         opening=meta,
+        lit=read_image(d / "lit.png") if meta.get("light") else None,
+        lamp_mask=mask("lamp_mask") if meta.get("light") else None,
     )
 
 

@@ -23,7 +23,10 @@ closed image as the do-nothing reference. Two sources (``fidelity_source``):
   (``augment.edit.REGIONS``: what the edit wrote as the moved outer side, its reverse side, the revealed
   opening, lamps; a pair counts for a region with at least ``MIN_REGION_PIXELS`` of it):
   ``fidelity.<warp>.<envmap>.regions.<region>.{psnr,count}`` and ``.unedited_regions`` (the closed image
-  over the same pixels). ``relight=false`` turns off the outer side's relighting (``EditConfig.relight``).
+  over the same pixels). The lamps' region comes from a second edit of each pair with the pair's light
+  state on as well (``opening.json`` ``light``), against ``lit.png``; the whole part and the other regions
+  are those of the opening alone. ``relight=false`` turns off the outer side's relighting
+  (``EditConfig.relight``).
 * ``real``: real models posed by real pose files, rendered by :func:`render_shaded` closed and opened
   (stand-in renders); region: the opened part where it is the nearest surface. JSON: ``fidelity_real.*``.
 * ``both``: the two, two tables.
@@ -129,8 +132,21 @@ class _FidelityAccumulator:
         self.unedited_regions = {(w, e): {r: [] for r in REGIONS} for w in WARP_NAMES for e in ENVMAP_KEYS}
         self.count = 0
 
-    def measure(self, scene, car_index: int, motion: tuple, truth: np.ndarray, region: np.ndarray) -> None:
-        """Edit ``scene`` with ``motion`` on car ``car_index`` in every variant; compare with ``truth``."""
+    def measure(
+        self,
+        scene,
+        car_index: int,
+        motion: tuple,
+        truth: np.ndarray,
+        region: np.ndarray,
+        light: str | None = None,
+        lit_truth: np.ndarray | None = None,
+    ) -> None:
+        """Edit ``scene`` with ``motion`` on car ``car_index`` in every variant; compare with ``truth``.
+
+        ``light`` / ``lit_truth``: a light state of the car and the truth with it on as well; the same edit
+        with the light event gives the lamps' region (the whole-part figures stay those of ``motion`` alone).
+        """
         from augment.edit import CarEdit, EditConfig, edit_scene
 
         p0, s0 = _psnr_ssim(scene.image, truth, region)
@@ -152,6 +168,18 @@ class _FidelityAccumulator:
                     if int(mask.sum()) >= MIN_REGION_PIXELS:
                         self.regions[(w, e)][name].append(_psnr(res.image, truth, mask))
                         self.unedited_regions[(w, e)][name].append(_psnr(scene.image, truth, mask))
+                if light is not None and lit_truth is not None:
+                    lit = edit_scene(
+                        scene,
+                        np.random.default_rng(0),
+                        cfg,
+                        edits=[CarEdit(car_index, motion, (light,))],
+                        record_regions=True,
+                    )
+                    lamps = lit.regions["lamps"] if lit.edits else None
+                    if lamps is not None and int(lamps.sum()) >= MIN_REGION_PIXELS:
+                        self.regions[(w, e)]["lamps"].append(_psnr(lit.image, lit_truth, lamps))
+                        self.unedited_regions[(w, e)]["lamps"].append(_psnr(scene.image, lit_truth, lamps))
         self.count += 1
 
     def result(self) -> dict:
@@ -362,7 +390,9 @@ def paired_fidelity(world_dir: str | Path, min_region: int = 50, relight: bool =
             continue
         scene = scenes.scene(pair)
         motion = (PartMotion(pair.opening["part"], float(pair.opening["angle_rad"])),)
-        acc.measure(scene, int(pair.opening["car_index"]), motion, pair.opened, region)
+        acc.measure(
+            scene, int(pair.opening["car_index"]), motion, pair.opened, region, pair.opening.get("light"), pair.lit
+        )
     out = acc.result()
     out["pairs"] = len(pairs)
     out["skipped_small_region"] = skipped
