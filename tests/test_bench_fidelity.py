@@ -65,3 +65,19 @@ def test_main_json_keys(world, tmp_path):
             assert np.isfinite([doc["fidelity"][w][e]["psnr"], doc["fidelity"][w][e]["ssim"]]).all()
     with pytest.raises(SystemExit, match="fidelity_source"):
         main(["speed=false", "fidelity=true", "fidelity_source=nope"])
+
+
+def test_lamps_region_is_measured_against_the_lit_render(world, monkeypatch):
+    """Pairs with a light state get a second edit with the light on; over the lamp pixels it wrote, the lit
+    edit is closer to ``lit.png`` than the unlit closed image (the tiny world's lamps are small: any pixel
+    counts here)."""
+    import vusnet.bench.augment as bench
+
+    lit = [p for p in load_pairs(world) if p.lit is not None]
+    assert lit and all(p.lamp_mask is not None for p in lit)
+    monkeypatch.setattr(bench, "MIN_REGION_PIXELS", 1)
+    fid = paired_fidelity(world)
+    for w in WARP_NAMES:
+        lamps = fid[w]["envmap"]["regions"]["lamps"]
+        assert lamps["count"] >= 1
+        assert lamps["psnr"] > fid[w]["envmap"]["unedited_regions"]["lamps"]["psnr"]
