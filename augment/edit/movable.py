@@ -134,17 +134,21 @@ PAINT_ROUGHNESS = 0.3
 RELIGHT_RATIO = (0.05, 20.0)
 
 
-def _gouraud_normals(data: ModelData, tri: np.ndarray, fid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Sorted vertex ids of faces ``tri`` and their model-frame unit normals; a vertex whose adjacent faces
-    cancel gets the normal of a visible face it belongs to."""
-    vids, inv = np.unique(tri.ravel(), return_inverse=True)
+def _gouraud_normals(data: ModelData, fid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The vertices of the faces ``fid`` (one per pixel): their sorted ids, model-frame unit normals, and
+    ``(N, 3)`` rows of those arrays for each pixel's three corners. A vertex whose adjacent faces cancel
+    gets the normal of a visible face it belongs to."""
+    faces, pixel_face = np.unique(fid, return_inverse=True)
+    corners = data.faces[faces]
+    vids, inv = np.unique(corners.ravel(), return_inverse=True)
+    corner = inv.reshape(corners.shape)[pixel_face]
     normals = data.vertex_normals[vids].copy()
     bad = np.linalg.norm(normals, axis=1) < 0.5
-    if bad.any():
-        face_n = np.repeat(data.face_normals[fid], 3, axis=0)
-        slot = np.nonzero(bad[inv])[0]
-        normals[inv[slot]] = face_n[slot]
-    return vids, normals
+    if bad.any():  # the face of the last pixel that has the vertex as a corner
+        flat = corner.ravel()
+        slot = np.nonzero(bad[flat])[0]
+        normals[flat[slot]] = data.face_normals[fid[slot // 3]]
+    return vids, normals, corner
 
 
 def relight_moved(
@@ -175,8 +179,7 @@ def relight_moved(
     R, _ = pose_to_rt(car.pose)
     fid = opened.raster.face_id[rows, cols]
     bary = opened.raster.bary[rows, cols].astype(np.float64)
-    tri = data.faces[fid]
-    vids, n_model = _gouraud_normals(data, tri, fid)
+    vids, n_model, corner = _gouraud_normals(data, fid)
     n_closed = n_model @ R.T
     n_open = n_closed.copy()
     for m in opened.motions:
@@ -189,14 +192,12 @@ def relight_moved(
         spec = shade(n, view, 0.0, env, specular=PAINT_SPECULAR, roughness=PAINT_ROUGHNESS)
         return shade(n, view, 1.0, env, specular=PAINT_SPECULAR, roughness=PAINT_ROUGHNESS) - spec, spec
 
-    d0, s0 = diffuse_and_specular(n_closed, opened.vertices_closed[vids])
-    d1, s1 = diffuse_and_specular(n_open, opened.vertices_open[vids])
-    slot = np.searchsorted(vids, tri)  # (N, 3) rows of vids
-
-    def at_pixels(x: np.ndarray) -> np.ndarray:
-        return np.einsum("nk,nkc->nc", bary, x[slot])
-
-    D0, S0, D1, S1 = at_pixels(d0), at_pixels(s0), at_pixels(d1), at_pixels(s1)
+    # (V, 12): closed diffuse and specular, opened diffuse and specular; interpolated over each face at once.
+    at_vertices = np.hstack(
+        diffuse_and_specular(n_closed, opened.vertices_closed[vids])
+        + diffuse_and_specular(n_open, opened.vertices_open[vids])
+    )
+    D0, S0, D1, S1 = np.split(np.einsum("nk,nkc->nc", bary, at_vertices[corner]), 4, axis=1)
     closed = srgb_to_linear(np.clip(rgb, 0, 255)).astype(np.float64)
     out = closed.copy()
     part = data.face_part[fid]
