@@ -8,7 +8,7 @@ from pycocotools.coco import COCO
 from augment.vocab import STATE_INDEX, STATE_ITEMS
 from datamodules.augmented import EpochIndexSampler
 from datamodules.sample import Instance, Sample, box_from_mask, to_tensors
-from datamodules.transforms import hflip, resize
+from datamodules.transforms import TrainTransform, crop, hflip, resize, zoom_window
 from datamodules.vus_coco import VUSCocoDataset, decode_segmentation, read_states, write_vus_coco
 
 
@@ -61,6 +61,55 @@ def test_resize_keeps_masks_boxes_and_parts_consistent():
     assert target["masks"].shape == (1, 80, 120) and target["part_masks"].sum() == inst.part_mask.sum()
     np.testing.assert_array_equal(target["boxes"].numpy()[0], inst.box)
     assert target["states"].shape == (1, 12) and target["labels"].tolist() == [2]
+
+
+def test_crop_moves_every_label_with_the_pixels():
+    s = _sample()
+    s.meta["K"] = np.array([[50.0, 0, 30], [0, 50.0, 20], [0, 0, 1]])
+    c = crop(s, (1, 4, 31, 24))
+    inst = c.instances[0]
+    assert c.image.shape == (20, 30, 3) and inst.mask.shape == (20, 30) and inst.part_mask.shape == (20, 30)
+    np.testing.assert_array_equal(inst.mask, s.instances[0].mask[4:24, 1:31])
+    np.testing.assert_array_equal(inst.box, [1, 1, 11, 16])  # the mask's box, recomputed after the cut
+    assert inst.keypoints[5].tolist() == [2, 3, 2]
+    np.testing.assert_allclose(c.meta["K"][:2, 2], [29, 16])
+    # A keypoint the cut leaves outside becomes invisible; a car cut away has an empty mask (to_tensors drops it).
+    away = crop(s, (30, 0, 60, 40))
+    assert not away.instances[0].mask.any() and away.instances[0].keypoints[5].tolist() == [0, 0, 0]
+    assert len(to_tensors(away)[1]["labels"]) == 0
+    with pytest.raises(ValueError, match="a.png: crop window"):
+        crop(s, (0, 0, 61, 40))
+
+
+def test_zoom_holds_the_uncommon_car_and_draws_nothing_when_off():
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        factor = float(rng.uniform(1.0, 3.0))
+        box = np.array(sorted(rng.uniform(0, 100, 2)) + sorted(rng.uniform(0, 80, 2)))[[0, 2, 1, 3]]
+        x0, y0, x1, y1 = zoom_window((80, 100), box, factor, rng)
+        assert 0 <= x0 < x1 <= 100 and 0 <= y0 < y1 <= 80
+        assert abs((x1 - x0) - 100 / factor) <= 0.5 and abs((y1 - y0) - 80 / factor) <= 0.5
+        lo, hi = np.floor(box[:2]), np.ceil(box[2:])  # the pixels the box touches
+        if hi[0] - lo[0] <= x1 - x0 and hi[1] - lo[1] <= y1 - y0:
+            assert x0 <= box[0] and box[2] <= x1 and y0 <= box[1] and box[3] <= y1
+
+    s = _sample()
+    common = Instance(category_id=1, mask=np.zeros((40, 60), bool))
+    common.mask[30:38, 40:58] = True
+    s.instances.append(common)
+    s.instances[1].box = box_from_mask(common.mask)
+    zoom = TrainTransform(size=(60, 40), zoom_prob=1.0, zoom_range=(2.0, 2.0))
+    for seed in range(20):
+        z = zoom(s, np.random.default_rng(seed))
+        # always around the uncommon car (category 2), whole, at twice its size
+        assert z.instances[0].mask.sum() == 4 * s.instances[0].mask.sum()
+        assert z.meta["crop"][2] - z.meta["crop"][0] == 30
+    off = TrainTransform(size=(60, 40))
+    a, b = np.random.default_rng(5), np.random.default_rng(5)
+    off(s, a)
+    assert a.random() == b.random()  # no zoom: nothing drawn, the sample's stream is unchanged
+    with pytest.raises(ValueError, match="zoom_range"):
+        TrainTransform(zoom_range=(0.5, 2.0))
 
 
 def test_vus_coco_roundtrip_and_pycocotools(tmp_path):

@@ -30,3 +30,8 @@ train:
     _target_: datamodules.transforms.TrainTransform
     size: ${data.image_size}
     flip_prob: 0.0
+    # With this probability the edited sample is cut, before the resize, to 1/s of the image (s drawn in
+    # zoom_range) around one car, an edited one when there is one: that car reaches the network at up to
+    # s times the resolution (0: off; every sample is the whole image).
+    zoom_prob: 0.0
+    zoom_range: [1.0, 2.0]
