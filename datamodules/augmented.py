@@ -241,6 +241,8 @@ class AugmentedDataset(torch.utils.data.Dataset):
         self.max_retries = int(max_retries)
         self.skipped: Counter[str] = Counter()
         self.edit_stats: Counter[str] = Counter()
+        #: Targets with packed masks (``to_tensors(packed=True)``): set by the DataModule for a fit's workers.
+        self.packed = False
 
     def __len__(self) -> int:
         return len(self.source)
@@ -338,7 +340,7 @@ class AugmentedDataset(torch.utils.data.Dataset):
                 continue
             stats = sample.meta.get("edit_stats", {})
             self.edit_stats.update(stats)
-            image, target = to_tensors(sample, keep_categories=self.keep_categories)
+            image, target = to_tensors(sample, keep_categories=self.keep_categories, packed=self.packed)
             target["sample_stats"] = {
                 **{f"skipped/{k}": int(v) for k, v in skipped.items()},
                 **{f"edit/{k}": int(v) for k, v in stats.items()},
@@ -422,6 +424,8 @@ class LabelledDataset(torch.utils.data.Dataset):
         self.seed = int(seed)
         self.category_map = None if category_map is None else {int(k): int(v) for k, v in category_map.items()}
         self.keep_categories = None if keep_categories is None else tuple(keep_categories)
+        #: Targets with packed masks (``to_tensors(packed=True)``): set by the DataModule for a fit's workers.
+        self.packed = False
 
     def __len__(self) -> int:
         return len(self.dataset)
@@ -434,7 +438,9 @@ class LabelledDataset(torch.utils.data.Dataset):
                 inst.category_id = self.category_map.get(inst.category_id, -1)
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, int(epoch), int(index)]))
         skipped = sample.meta.get("skipped") if isinstance(sample.meta, dict) else None
-        image, target = to_tensors(self.transform(sample, rng), keep_categories=self.keep_categories)
+        image, target = to_tensors(
+            self.transform(sample, rng), keep_categories=self.keep_categories, packed=self.packed
+        )
         if skipped:  # images the dataset skipped on the way (summed per epoch by the LightningModule)
             target["sample_stats"] = {f"skipped/{k}": int(v) for k, v in skipped.items()}
         return image, target

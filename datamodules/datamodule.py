@@ -191,13 +191,16 @@ class VUSDataModule(L.LightningDataModule):
             self.dataset(split)
 
     def _loader(self, dataset, batch_size: int, sampler=None, cls=WorkerLoader, generator=None):
+        collate_fn = self._collate()
+        if hasattr(dataset, "packed"):  # the project's datasets cut the packed masks themselves
+            dataset.packed = collate_fn is collate_packed
         return cls(
             dataset,
             batch_size=batch_size,
             sampler=sampler,
             shuffle=False,
             num_workers=self.num_workers,
-            collate_fn=self._collate(),
+            collate_fn=collate_fn,
             pin_memory=self.pin_memory,
             persistent_workers=self.persistent_workers,
             worker_init_fn=_worker_init if self.num_workers > 0 else None,
@@ -207,7 +210,9 @@ class VUSDataModule(L.LightningDataModule):
     def _collate(self):
         """Workers of a fit hand on packed masks (``datamodules.sample.pack_masks``), which
         :meth:`on_after_batch_transfer` unpacks on the device; a loader used outside a Trainer, or without
-        workers, yields full masks."""
+        workers, yields full masks. A dataset with a ``packed`` attribute (:class:`AugmentedDataset`,
+        :class:`LabelledDataset`) is told to pack its targets itself, without full-frame masks; the collate
+        packs what still has them (another dataset's targets)."""
         return collate_packed if self.trainer is not None and self.num_workers > 0 else collate
 
     def on_after_batch_transfer(self, batch, dataloader_idx: int):

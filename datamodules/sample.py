@@ -87,7 +87,7 @@ def interaction_rows(sample: Sample, kept: list[int]) -> np.ndarray:
     return np.asarray(rows, dtype=np.int64).reshape(-1, 4)
 
 
-def to_tensors(sample: Sample, keep_categories: tuple[int, ...] | None = None, min_area: int = 1):
+def to_tensors(sample: Sample, keep_categories: tuple[int, ...] | None = None, min_area: int = 1, packed: bool = False):
     """``(image (3, H, W) uint8, target dict)`` for torchvision-style detectors (the networks' transform,
     ``vusnet.models.transform.VUSTransform``, scales uint8 to [0, 1] on the device).
 
@@ -97,6 +97,10 @@ def to_tensors(sample: Sample, keep_categories: tuple[int, ...] | None = None, m
     dropped. When people are kept (``keep_categories`` None or with ``CATEGORY_PERSON``) the target also
     has ``keypoints`` (N, 17, 3) float32 COCO ``x, y, v`` (zeros for instances without keypoints) and
     ``interactions`` (M, 4) int64 (:func:`interaction_rows`).
+
+    ``packed``: the masks as :func:`pack_masks` packs them (``packed_masks``, ``packed_part_masks``,
+    ``packed_windows``, ``packed_size`` instead of ``masks`` and ``part_masks``), cut from each instance's
+    own mask without making the (N, H, W) frames first; the target equals ``pack_masks`` of the unpacked one.
     """
     import torch
 
@@ -113,19 +117,22 @@ def to_tensors(sample: Sample, keep_categories: tuple[int, ...] | None = None, m
     ]
     keep = [sample.instances[pos] for pos in kept]
     n = len(keep)
-    masks = np.zeros((n, H, W), dtype=np.uint8)
-    parts = np.zeros((n, H, W), dtype=np.uint8)
-    for i, inst in enumerate(keep):
-        masks[i] = inst.mask
-        if inst.part_mask is not None:
-            parts[i] = inst.part_mask & inst.mask
+    if packed:
+        boxes = [box_from_mask(inst.mask) for inst in keep]
+        masks_out = _packed_from_instances(keep, boxes, (H, W))
+    else:
+        masks = np.zeros((n, H, W), dtype=np.uint8)
+        parts = np.zeros((n, H, W), dtype=np.uint8)
+        for i, inst in enumerate(keep):
+            masks[i] = inst.mask
+            if inst.part_mask is not None:
+                parts[i] = inst.part_mask & inst.mask
+        boxes = [box_from_mask(m) for m in masks]
+        masks_out = {"masks": torch.from_numpy(masks), "part_masks": torch.from_numpy(parts)}
     target = {
-        "boxes": torch.as_tensor(
-            np.stack([box_from_mask(m) for m in masks]) if n else np.zeros((0, 4)), dtype=torch.float32
-        ),
+        "boxes": torch.as_tensor(np.stack(boxes) if n else np.zeros((0, 4)), dtype=torch.float32),
         "labels": torch.as_tensor([inst.category_id for inst in keep], dtype=torch.int64),
-        "masks": torch.from_numpy(masks),
-        "part_masks": torch.from_numpy(parts),
+        **masks_out,
         "states": torch.as_tensor(
             np.stack([inst.states for inst in keep]) if n else np.zeros((0, NUM_STATES)), dtype=torch.float32
         ),
@@ -140,6 +147,32 @@ def to_tensors(sample: Sample, keep_categories: tuple[int, ...] | None = None, m
         target["interactions"] = torch.from_numpy(interaction_rows(sample, kept))
     image = torch.from_numpy(np.ascontiguousarray(sample.image.transpose(2, 0, 1)))
     return image, target
+
+
+def _packed_from_instances(keep: list[Instance], boxes: list[np.ndarray], size: tuple[int, int]) -> dict:
+    """The packed mask keys of :func:`pack_masks` for instances whose ``boxes`` are their masks' boxes: each
+    window is the box (integer pixel edges), which holds the whole mask and its part."""
+    import torch
+
+    windows = [tuple(int(v) for v in b) for b in boxes]
+    masks, parts = [], []
+    for inst, (x0, y0, x1, y1) in zip(keep, windows, strict=True):
+        m = inst.mask[y0:y1, x0:x1]
+        masks.append(m.reshape(-1))
+        if inst.part_mask is None:
+            parts.append(np.zeros(m.size, dtype=bool))
+        else:
+            parts.append((inst.part_mask[y0:y1, x0:x1] & m).reshape(-1))
+
+    def flat(chunks):
+        return torch.from_numpy(np.concatenate(chunks).astype(np.uint8) if chunks else np.zeros(0, np.uint8))
+
+    return {
+        "packed_masks": flat(masks),
+        "packed_part_masks": flat(parts),
+        "packed_windows": windows,
+        "packed_size": size,
+    }
 
 
 def collate(batch):

@@ -263,6 +263,33 @@ def test_packed_masks_unpack_to_the_same_target_with_fewer_bytes():
     _assert_same_target(out_targets[0], t)
 
 
+def test_to_tensors_packs_without_full_frames_the_same_target():
+    from datamodules.sample import pack_masks
+
+    g = np.random.default_rng(1)
+    for n in (0, 1, 5):
+        H, W = 50, 70
+        instances = []
+        for i in range(n):
+            mask = np.zeros((H, W), bool)
+            x0, y0 = int(g.integers(0, W - 10)), int(g.integers(0, H - 10))
+            mask[y0 : y0 + int(g.integers(1, 10)), x0 : x0 + int(g.integers(1, 10))] = True
+            mask[int(g.integers(H)), int(g.integers(W))] = True  # a stray pixel widens the box
+            part = g.random((H, W)) < 0.3 if i % 2 else None  # part pixels outside the car are dropped
+            instances.append(Instance(category_id=1 + i % 2, mask=mask, part_mask=part))
+        instances.append(Instance(category_id=1, mask=np.zeros((H, W), bool)))  # empty: dropped either way
+        s = Sample(image=np.zeros((H, W, 3), np.uint8), instances=instances, image_id=3)
+        _, full = to_tensors(s)
+        _, direct = to_tensors(s, packed=True)
+        expected = pack_masks(full)
+        assert set(direct) == set(expected) and "masks" not in direct
+        for k, v in expected.items():
+            if isinstance(v, torch.Tensor):
+                assert direct[k].dtype == v.dtype and torch.equal(direct[k], v), k
+            else:
+                assert direct[k] == v, k
+
+
 class _MaskDataset(torch.utils.data.Dataset):
     """Targets with random masks, the same for a key whatever the process (module level: picklable)."""
 
@@ -273,6 +300,18 @@ class _MaskDataset(torch.utils.data.Dataset):
         epoch, index = key
         t = _random_target(np.random.default_rng([epoch, index]), 1 + index)
         return torch.full((3, 50, 70), index, dtype=torch.uint8), t
+
+
+class _SelfPackingDataset(_MaskDataset):
+    """A dataset that packs its own targets when told to (``packed``), as the project's datasets do."""
+
+    packed = False
+
+    def __getitem__(self, key):
+        from datamodules.sample import pack_masks
+
+        image, t = super().__getitem__(key)
+        return image, pack_masks(t) if self.packed else t
 
 
 @pytest.mark.slow
@@ -318,3 +357,13 @@ def test_a_fit_with_workers_trains_on_the_masks_the_dataset_made():
     # Outside a Trainer the same loader yields full masks as they are.
     images, targets = next(iter(VUSDataModule(train=_MaskDataset, num_workers=1, shuffle=False).train_dataloader()))
     assert "masks" in targets[0] and "packed_windows" not in targets[0]
+    # A dataset with a ``packed`` switch is told to pack itself for a fit's workers, and not otherwise.
+    own = VUSDataModule(train=_SelfPackingDataset, batch_size=2, num_workers=1, shuffle=False)
+    own.trainer = trainer
+    _, packed = next(iter(own.train_dataloader()))
+    assert own.datasets["train"].packed is True and "masks" not in packed[0]
+    ref = ds[(trainer.current_epoch, 0)][1]  # the sampler starts at the trainer's epoch
+    _assert_same_target(own.on_after_batch_transfer((images, packed), 0)[1][0], ref)
+    own.trainer = None
+    own.train_dataloader()
+    assert own.datasets["train"].packed is False

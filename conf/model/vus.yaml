@@ -19,6 +19,14 @@ model:
   state_head: mask_branch       # mask_branch (the paper) | box_branch (the release) | none
   state_on: all                 # all positive RoIs | uncommon ones
   part_pos_weight: 10.0         # the release; 1.0 = the paper's plain per-pixel mean
+  # Training of the multi-task branch (1 / 0: the paper): extra RoIs per uncommon-state GT car (its box
+  # and uncommon_rois - 1 copies with sides jittered by up to roi_jitter), factors of L_part and L_state,
+  # and the weight of the set items in L_state.
+  uncommon_rois: 0
+  roi_jitter: 0.1
+  part_loss_weight: 1.0
+  state_loss_weight: 1.0
+  state_pos_weight: 1.0
   min_size: 800
   max_size: 1333
   box_score_thresh: 0.05

@@ -33,6 +33,7 @@ Options (``key=value``): ``root``, ``split`` (train), ``images`` (8), ``cars`` (
 from __future__ import annotations
 
 import hashlib
+import inspect
 import json
 import os
 import subprocess
@@ -114,8 +115,10 @@ def _one_pass(dataset, keys, batch_size: int) -> tuple[float, dict[str, float], 
     from datamodules.augmented import PIPELINE_STAGES
     from datamodules.sample import to_tensors
 
-    # What workers run in a fit (packed masks); a baseline tree from before it has the plain collate.
+    # What workers run in a fit (packed masks, cut by to_tensors itself); a baseline tree from before has
+    # the plain collate, or packs in the collate.
     collate = getattr(samples, "collate_packed", samples.collate)
+    packed = {"packed": True} if "packed" in inspect.signature(to_tensors).parameters else {}
 
     sums = dict.fromkeys(PIPELINE_STAGES, 0.0)
     items = []
@@ -124,7 +127,7 @@ def _one_pass(dataset, keys, batch_size: int) -> tuple[float, dict[str, float], 
     for key in keys:
         sample = dataset.sample(*key, timings=sums)
         t = time.perf_counter()
-        items.append(to_tensors(sample, keep_categories=dataset.keep_categories))
+        items.append(to_tensors(sample, keep_categories=dataset.keep_categories, **packed))
         sums["tensors"] += (time.perf_counter() - t) * 1e3
         batch.append(items[-1])
         if len(batch) == batch_size:
@@ -147,8 +150,11 @@ def _mean_abs_diff_grey(a, b) -> float:
 
 def _digest(items) -> str:
     """SHA-1 of every label of a pass's samples (targets without the pixels), for comparing variants."""
+    from datamodules import sample
+
     h = hashlib.sha1()
     for _, t in items:
+        t = sample.unpack_masks(t) if hasattr(sample, "unpack_masks") else t  # the same labels, packed or not
         for k in sorted(t):
             if hasattr(t[k], "numpy"):
                 h.update(k.encode())
@@ -288,8 +294,9 @@ HANDOFFS = ("now", "before")
 def time_workers(dataset, keys, workers: int, batch_size: int, handoff: str = "now") -> dict:
     """Samples/s of a DataLoader with ``workers`` processes (second pass; the first warms them up).
 
-    ``handoff`` (:data:`HANDOFFS`): ``now`` hands on packed masks, as ``VUSDataModule``'s workers do in a
-    fit (their unpacking runs on the training device after the transfer and is not timed here);
+    ``handoff`` (:data:`HANDOFFS`): ``now`` hands on packed masks, cut by the dataset itself, as
+    ``VUSDataModule``'s workers do in a fit (their unpacking runs on the training device after the
+    transfer and is not timed here);
     ``before`` the float32 image and full masks, through :class:`FloatImages`.
     """
     import torch
@@ -298,6 +305,9 @@ def time_workers(dataset, keys, workers: int, batch_size: int, handoff: str = "n
     from datamodules.datamodule import WorkerLoader, _worker_init
 
     collate = sample.collate
+    source = dataset
+    if hasattr(source, "packed"):
+        source.packed = handoff == "now"  # the dataset cuts the packed masks itself, as in a fit
     if handoff == "now":
         collate = getattr(sample, "collate_packed", collate)  # plain in a baseline tree from before
     else:
@@ -318,6 +328,8 @@ def time_workers(dataset, keys, workers: int, batch_size: int, handoff: str = "n
         if p:
             rates.append(n / (time.perf_counter() - t))
     del loader
+    if hasattr(source, "packed"):
+        source.packed = False
     torch.set_num_threads(1)
     return {"workers": workers, "samples_per_s": rates[0], "samples_per_s_per_worker": rates[0] / workers}
 
