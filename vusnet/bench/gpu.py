@@ -68,6 +68,7 @@ def _loader(dataset, workers: int, batch_size: int, seed: int, pin: bool):
     from datamodules.datamodule import WorkerLoader, _worker_init
     from datamodules.sample import collate, collate_packed
 
+    dataset.packed = workers > 0  # workers cut packed masks, as VUSDataModule's workers in a fit
     return WorkerLoader(
         dataset,
         batch_size=batch_size,
