@@ -110,6 +110,14 @@ def to_tensors(sample: Sample, keep_categories: tuple[int, ...] | None = None, m
             f"got {sample.image.shape} {sample.image.dtype}"
         )
     H, W = sample.image.shape[:2]
+    for pos, inst in enumerate(sample.instances):
+        for name in ("mask", "part_mask"):
+            m = getattr(inst, name)
+            if m is not None and np.shape(m) != (H, W):
+                raise ValueError(
+                    f"{sample.file_name or sample.image_id}: instance {pos} {name} is {np.shape(m)}, "
+                    f"the image is {(H, W)}"
+                )
     kept = [
         pos
         for pos, inst in enumerate(sample.instances)

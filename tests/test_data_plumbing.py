@@ -282,6 +282,12 @@ def test_to_tensors_packs_without_full_frames_the_same_target():
         _, full = to_tensors(s)
         _, direct = to_tensors(s, packed=True)
         expected = pack_masks(full)
+        if n:  # a mask of another size than the image is refused by name on both paths
+            bad = Sample(image=s.image, instances=[Instance(category_id=1, mask=np.ones((H, W - 1), bool))])
+            bad.file_name = "b.png"
+            for packed in (False, True):
+                with pytest.raises(ValueError, match=r"b.png: instance 0 mask is \(50, 69\)"):
+                    to_tensors(bad, packed=packed)
         assert set(direct) == set(expected) and "masks" not in direct
         for k, v in expected.items():
             if isinstance(v, torch.Tensor):
