@@ -125,6 +125,16 @@ class EvalDataset(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.dataset)
 
+    @property
+    def packed(self) -> bool:
+        """The wrapped dataset's ``packed`` switch (False when it has none: the collate packs)."""
+        return bool(getattr(self.dataset, "packed", False))
+
+    @packed.setter
+    def packed(self, value: bool) -> None:
+        if hasattr(self.dataset, "packed"):
+            self.dataset.packed = value
+
     def __getitem__(self, index: int):
         n = len(self.dataset)
         if index < n:

@@ -303,7 +303,7 @@ class _MaskDataset(torch.utils.data.Dataset):
         return 4
 
     def __getitem__(self, key):
-        epoch, index = key
+        epoch, index = key if isinstance(key, tuple) else (0, key)  # an evaluation sampler yields ints
         t = _random_target(np.random.default_rng([epoch, index]), 1 + index)
         return torch.full((3, 50, 70), index, dtype=torch.uint8), t
 
@@ -373,3 +373,8 @@ def test_a_fit_with_workers_trains_on_the_masks_the_dataset_made():
     own.trainer = None
     own.train_dataloader()
     assert own.datasets["train"].packed is False
+    # Validation goes through the padding wrapper, which passes the switch on to the dataset it wraps.
+    own = VUSDataModule(train=_SelfPackingDataset, val=_SelfPackingDataset, num_workers=1, shuffle=False)
+    own.trainer = trainer
+    _, packed = next(iter(own.val_dataloader()))
+    assert own.datasets["val"].packed is True and "masks" not in packed[0]
