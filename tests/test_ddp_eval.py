@@ -99,12 +99,21 @@ def _validate(lit, devices: int, root: Path) -> dict:
 
 
 @pytest.mark.slow
-def test_two_gloo_processes_give_the_single_process_metrics(tmp_path):
+def test_two_gloo_processes_give_the_single_process_metrics(tmp_path, monkeypatch):
     single_dir, ddp_dir = tmp_path / "single", tmp_path / "ddp"
     single_dir.mkdir()
     ddp_dir.mkdir()
-    single = _validate(_module(single_dir), 1, tmp_path)
-    ddp = _validate(_module(ddp_dir), 2, tmp_path)
+    # One intra-op thread in every process (the spawned ones read OMP_NUM_THREADS when torch starts; Lightning
+    # leaves it alone when it is set): the same convolutions then round alike, whatever the core count (with 2
+    # threads in the single process and 1 in each DDP process, box coordinates differ at 1e-8 on some CPUs).
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        single = _validate(_module(single_dir), 1, tmp_path)
+        ddp = _validate(_module(ddp_dir), 2, tmp_path)
+    finally:
+        torch.set_num_threads(threads)
     assert json.loads((single_dir / "rank0.json").read_text())["images"] == NUM_IMAGES
     per_rank = [json.loads((ddp_dir / f"rank{r}.json").read_text())["images"] for r in (0, 1)]
     assert per_rank == [3, 2]  # each image once, on one rank
