@@ -58,7 +58,8 @@ def test_head_balance_options_are_off_in_the_model_configs():
     for name in ("vus", "vus_light", "vus_cpu"):
         cfg = compose_model(name).model
         assert [cfg.get(k, defaults[k]) for k in keys] == [0, 1.0, 1.0, 1.0], name
-    on = compose_model("vus_cpu", ["+model.model.uncommon_rois=4", "+model.model.state_pos_weight=4.0"]).model
+    # The configs list the options, so a plain override sets them (no ``+``).
+    on = compose_model("vus_cpu", ["model.model.uncommon_rois=4", "model.model.state_pos_weight=4.0"]).model
     assert (on.uncommon_rois, on.state_pos_weight) == (4, 4.0)
 
 
