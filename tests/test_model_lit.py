@@ -159,6 +159,31 @@ def test_lr_schedule_warmup_then_step_decay():
     assert all(p.requires_grad for g in opt.param_groups for p in g["params"])
 
 
+def test_adamw_keeps_the_schedule_and_unknown_optimizers_are_refused():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        module = VUSLitModule(
+            dict(backbone="resnet18", backbones="single_frozen", min_size=64, max_size=64),
+            optimizer="adamw",
+            lr=5e-4,
+            warmup_iters=2,
+            warmup_factor=0.5,
+            lr_milestones=[1],
+        )
+        [opt], scheds = module.configure_optimizers()
+        assert isinstance(opt, torch.optim.AdamW) and opt.param_groups[0]["weight_decay"] == 1e-4
+        assert opt.param_groups[0]["lr"] == pytest.approx(2.5e-4)  # warm-up applies as with SGD
+        opt.step()
+        scheds[0]["scheduler"].step()
+        opt.step()
+        scheds[0]["scheduler"].step()
+        scheds[1]["scheduler"].step()
+        assert opt.param_groups[0]["lr"] == pytest.approx(5e-5)  # the milestone's x0.1
+        assert compose_model("vus_cpu", ["model.optimizer=adamw"]).optimizer == "adamw"
+        with pytest.raises(ValueError, match="model.optimizer: expected one of"):
+            VUSLitModule(dict(backbone="resnet18", backbones="single_frozen"), optimizer="adam")
+
+
 def test_hyperparameters_from_hydra_load_with_weights_only(tmp_path):
     """Hydra hands ListConfig/DictConfig values; checkpoints must still load with weights_only=True."""
     cfg = compose_model(

@@ -37,6 +37,7 @@ model:
   main_weights: null
   aux_weights: null
   aux_source: aux               # main: read the aux backbone from a single-backbone checkpoint
+optimizer: sgd                  # sgd (the paper) | adamw (momentum unused)
 lr: 0.002
 momentum: 0.9
 weight_decay: 1.0e-4

@@ -78,6 +78,10 @@ def _build(spec: Any, default_cls: type):
     return default_cls(**spec)
 
 
+#: The optimisers ``VUSLitModule(optimizer=...)`` builds.
+OPTIMIZERS = ("sgd", "adamw")
+
+
 class VUSLitModule(L.LightningModule):
     """Trains and evaluates the VUS network (or any torchvision-style detector with the same outputs).
 
@@ -85,6 +89,8 @@ class VUSLitModule(L.LightningModule):
         model: the network, or its config (a dict of ``VUSMaskRCNN`` kwargs, or a Hydra dict with
             ``_target_``). A config is stored in the checkpoint's hyperparameters, so
             ``VUSLitModule.load_from_checkpoint(path)`` rebuilds the network without other input.
+        optimizer: ``sgd`` (the paper) or ``adamw`` (``momentum`` unused; a backbone trained from random
+            weights in a short run learns faster with it, at a lower ``lr`` such as 5e-4).
         lr, momentum, weight_decay: SGD (the paper: 0.002, 0.9, 1e-4).
         lr_step_epochs, lr_gamma: LR x ``lr_gamma`` every ``lr_step_epochs`` epochs (the paper: 0.1 every 5).
         lr_milestones: epochs at which the LR drops instead (the authors' release: [8, 11] of 13 epochs).
@@ -107,6 +113,7 @@ class VUSLitModule(L.LightningModule):
         self,
         model: nn.Module | Mapping,
         lr: float = 0.002,
+        optimizer: str = "sgd",
         momentum: float = 0.9,
         weight_decay: float = 1e-4,
         lr_step_epochs: int = 5,
@@ -123,6 +130,8 @@ class VUSLitModule(L.LightningModule):
         gt_box_heads: bool = True,
     ):
         super().__init__()
+        if optimizer not in OPTIMIZERS:
+            raise ValueError(f"model.optimizer: expected one of {OPTIMIZERS}, got {optimizer!r}")
         model_cfg = _plain(model) if isinstance(model, Mapping) else None
         eval_cfg = _plain(evaluator) if isinstance(evaluator, Mapping) else None
         self.save_hyperparameters(ignore=["model", "evaluator"])
@@ -291,7 +300,10 @@ class VUSLitModule(L.LightningModule):
 
     def configure_optimizers(self):
         hp = self.hparams
-        opt = torch.optim.SGD(self.param_groups(), lr=hp.lr, momentum=hp.momentum, weight_decay=hp.weight_decay)
+        if hp.get("optimizer", "sgd") == "adamw":
+            opt = torch.optim.AdamW(self.param_groups(), lr=hp.lr, weight_decay=hp.weight_decay)
+        else:
+            opt = torch.optim.SGD(self.param_groups(), lr=hp.lr, momentum=hp.momentum, weight_decay=hp.weight_decay)
         if hp.lr_milestones:
             decay = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=list(hp.lr_milestones), gamma=hp.lr_gamma)
         else:
