@@ -7,6 +7,8 @@ defaults:
   - override /model: vus_cpu
 
 model:
+  optimizer: sgd                # as the VHI figures of the README were measured (vus_cpu now uses AdamW)
+  lr: 0.01
   model:
     person_head: true
     keypoint_layers: [256, 256, 256, 256]

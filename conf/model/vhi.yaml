@@ -10,6 +10,9 @@ defaults:
   - vus_cpu
   - _self_
 _target_: vusnet.lit.vhi.VHILitModule
+# SGD at vus_cpu's former rate: the VHI runs and head_lr_mult were measured with it.
+optimizer: sgd
+lr: 0.01
 model:
   person_head: true
   keypoint_layers: [256, 256, 256, 256]   # torchvision's keypoint R-CNN: eight of 512
