@@ -91,7 +91,7 @@ class VUSLitModule(L.LightningModule):
             ``VUSLitModule.load_from_checkpoint(path)`` rebuilds the network without other input.
         optimizer: ``sgd`` (the paper) or ``adamw`` (``momentum`` unused; a backbone trained from random
             weights in a short run learns faster with it, at a lower ``lr`` such as 5e-4).
-        lr, momentum, weight_decay: SGD (the paper: 0.002, 0.9, 1e-4).
+        lr, momentum, weight_decay: of the optimiser (the paper's SGD: 0.002, 0.9, 1e-4; momentum: SGD only).
         lr_step_epochs, lr_gamma: LR x ``lr_gamma`` every ``lr_step_epochs`` epochs (the paper: 0.1 every 5).
         lr_milestones: epochs at which the LR drops instead (the authors' release: [8, 11] of 13 epochs).
         warmup_iters, warmup_factor: linear warm-up over the first iterations from ``lr * warmup_factor``
@@ -300,7 +300,7 @@ class VUSLitModule(L.LightningModule):
 
     def configure_optimizers(self):
         hp = self.hparams
-        if hp.get("optimizer", "sgd") == "adamw":
+        if hp.optimizer == "adamw":
             opt = torch.optim.AdamW(self.param_groups(), lr=hp.lr, weight_decay=hp.weight_decay)
         else:
             opt = torch.optim.SGD(self.param_groups(), lr=hp.lr, momentum=hp.momentum, weight_decay=hp.weight_decay)
