@@ -305,8 +305,8 @@ def time_workers(dataset, keys, workers: int, batch_size: int, handoff: str = "n
     from datamodules.datamodule import WorkerLoader, _worker_init
 
     collate = sample.collate
-    source = dataset
-    if hasattr(source, "packed"):
+    source, was_packed = dataset, getattr(dataset, "packed", None)
+    if was_packed is not None:
         source.packed = handoff == "now"  # the dataset cuts the packed masks itself, as in a fit
     if handoff == "now":
         collate = getattr(sample, "collate_packed", collate)  # plain in a baseline tree from before
@@ -322,14 +322,16 @@ def time_workers(dataset, keys, workers: int, batch_size: int, handoff: str = "n
         worker_init_fn=_worker_init,
     )
     rates = []
-    for p in range(2):
-        t = time.perf_counter()
-        n = sum(len(images) for images, _ in loader)
-        if p:
-            rates.append(n / (time.perf_counter() - t))
-    del loader
-    if hasattr(source, "packed"):
-        source.packed = False
+    try:
+        for p in range(2):
+            t = time.perf_counter()
+            n = sum(len(images) for images, _ in loader)
+            if p:
+                rates.append(n / (time.perf_counter() - t))
+    finally:
+        del loader
+        if was_packed is not None:  # as it was, also when the pass failed
+            source.packed = was_packed
     torch.set_num_threads(1)
     return {"workers": workers, "samples_per_s": rates[0], "samples_per_s_per_worker": rates[0] / workers}
 
