@@ -14,7 +14,7 @@ from torchvision.ops import box_iou
 
 import vusnet.models.roi_heads as roi_heads_module
 from vusnet.models import LOSS_NAMES, VUSMaskRCNN
-from vusnet.models.heads import MAX_ROI_JITTER, jittered_copies, part_mask_loss, state_loss
+from vusnet.models.heads import MAX_ROI_JITTER, balanced_subset, jittered_copies, part_mask_loss, state_loss
 from vusnet.models.toy import toy_batch
 from vusnet.models.transform import VUSTransform
 
@@ -238,6 +238,54 @@ def test_uncommon_rois_reach_the_part_and_state_heads(monkeypatch):
         light_model(uncommon_rois=-1)
     with pytest.raises(ValueError, match="roi_jitter"):
         light_model(uncommon_rois=2, roi_jitter=0.5)
+
+
+def test_balanced_subset_lets_every_instance_keep_rois():
+    gt_idx = torch.tensor([0] * 9 + [1] * 2 + [2] * 1 + [3] * 4)
+    torch.manual_seed(1)
+    pick = balanced_subset(gt_idx, 6)
+    assert len(pick) == 6 and len(set(pick.tolist())) == 6
+    # Four instances, six RoIs: each instance one, then a second for two of those with more than one.
+    counts = torch.bincount(gt_idx[pick], minlength=4).tolist()
+    assert sorted(counts) == [1, 1, 2, 2] and counts[2] == 1
+    assert balanced_subset(gt_idx, 3).numel() == 3 and len(set(gt_idx[balanced_subset(gt_idx, 3)].tolist())) == 3
+    torch.manual_seed(1)
+    assert torch.equal(pick, balanced_subset(gt_idx, 6))  # seeded: repeats
+    assert torch.equal(balanced_subset(gt_idx, 0), torch.arange(16))  # 0: all
+    assert torch.equal(balanced_subset(gt_idx, 16), torch.arange(16))
+    assert balanced_subset(torch.zeros(0, dtype=torch.int64), 4).numel() == 0
+
+
+def test_mask_rois_per_image_caps_the_multi_task_branch_only(monkeypatch):
+    """mask_rois_per_image=2: L_mask / L_part / L_state see at most two box-sample RoIs per image, of two
+    different GT cars, plus the uncommon car's extra RoIs; the box sample and its losses are unchanged."""
+    seen = {}
+    original = roi_heads_module.maskrcnn_loss
+
+    def recording_mask_loss(logits, proposals, gt_masks, gt_labels, matched_idxs):
+        seen["rows"] = [len(p) for p in proposals]
+        seen["idx"] = [i.clone() for i in matched_idxs]
+        return original(logits, proposals, gt_masks, gt_labels, matched_idxs)
+
+    monkeypatch.setattr(roi_heads_module, "maskrcnn_loss", recording_mask_loss)
+    images, targets = tiny_batch()
+    losses = {}
+    runs = {"all": {}, "capped": dict(mask_rois_per_image=2), "extra": dict(mask_rois_per_image=2, uncommon_rois=3)}
+    for name, kw in runs.items():
+        model = light_model(**kw).train()
+        torch.manual_seed(5)  # same RoI sample
+        with torch.no_grad():
+            losses[name] = model(images, targets)
+        seen[name] = (seen["rows"], seen["idx"])
+    assert min(seen["all"][0]) > 2  # the toy batch has more positives than the cap
+    assert seen["capped"][0] == [2, 2]
+    assert all(len(set(i.tolist())) == 2 for i in seen["capped"][1])  # two cars, one RoI each
+    assert seen["extra"][0] == [5, 5] and all(i[-3:].tolist() == [1, 1, 1] for i in seen["extra"][1])
+    for k in ("loss_classifier", "loss_box_reg", "loss_objectness"):
+        assert float(losses["capped"][k]) == pytest.approx(float(losses["all"][k]), rel=1e-6)
+    assert float(losses["capped"]["loss_mask"]) != pytest.approx(float(losses["all"]["loss_mask"]), rel=1e-6)
+    with pytest.raises(ValueError, match="mask_rois_per_image"):
+        light_model(mask_rois_per_image=-1)
 
 
 def test_part_and_state_loss_weights_scale_their_terms_only():

@@ -24,6 +24,9 @@ model:
   # and the weight of the set items in L_state.
   uncommon_rois: 0
   roi_jitter: 0.1
+  # Positive RoIs per image that train the multi-task branch at most, the GT cars taking turns (0: every
+  # positive of the box sample, the paper).
+  mask_rois_per_image: 0
   part_loss_weight: 1.0
   state_loss_weight: 1.0
   state_pos_weight: 1.0

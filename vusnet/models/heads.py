@@ -115,6 +115,30 @@ def state_loss(state_logits: Tensor, gt_states: Tensor, mask: Tensor | None = No
     return F.binary_cross_entropy_with_logits(state_logits, gt_states.to(state_logits.dtype), pos_weight=weight)
 
 
+def balanced_subset(gt_idx: Tensor, limit: int) -> Tensor:
+    """At most ``limit`` of the RoIs matched to ``gt_idx`` (P,) GT instances, the instances taking turns.
+
+    Every instance's RoIs are shuffled (torch's global generator: seeded runs repeat); the subset takes the
+    first RoI of each instance, then the second of each, and so on, so up to ``limit`` instances all keep
+    one. ``limit <= 0`` or ``P <= limit``: every RoI. Returns (min(P, limit),) int64 indices into
+    ``gt_idx``.
+    """
+    n = len(gt_idx)
+    if limit <= 0 or n <= limit:
+        return torch.arange(n, device=gt_idx.device)
+    perm = torch.randperm(n).to(gt_idx.device)
+    groups = gt_idx[perm]
+    order = torch.argsort(groups, stable=True)
+    sorted_groups = groups[order]
+    start = torch.ones(n, dtype=torch.bool, device=gt_idx.device)
+    start[1:] = sorted_groups[1:] != sorted_groups[:-1]
+    position = torch.arange(n, device=gt_idx.device)
+    group_start = torch.cummax(torch.where(start, position, 0), dim=0).values
+    turn = torch.empty_like(position)
+    turn[order] = position - group_start  # each RoI's place among its instance's shuffled RoIs
+    return perm[torch.argsort(turn, stable=True)[:limit]]
+
+
 #: Largest side jitter of :func:`jittered_copies` (fraction of the box's width / height): every copy then
 #: overlaps its box with IoU >= 0.64 (all four sides moved inwards), above the RoI heads' 0.5 threshold.
 MAX_ROI_JITTER = 0.1

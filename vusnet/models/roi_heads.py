@@ -23,7 +23,7 @@ from torchvision.models.detection.roi_heads import (
     maskrcnn_loss,
 )
 
-from vusnet.models.heads import gather_per_roi, jittered_copies, part_mask_loss, state_loss
+from vusnet.models.heads import balanced_subset, gather_per_roi, jittered_copies, part_mask_loss, state_loss
 
 
 class VUSRoIHeads(RoIHeads):
@@ -44,6 +44,12 @@ class VUSRoIHeads(RoIHeads):
             state heads every step whatever the RPN proposes (early in training few proposals overlap a
             car). 0: only the box sample's positives (torchvision, the paper).
         roi_jitter: side jitter of those copies, a fraction of the box's width / height (<= 0.1).
+        mask_rois_per_image: at most this many of an image's positive box-sample RoIs train the multi-task
+            branch (L_mask, L_part, L_state), the GT instances taking turns
+            (:func:`~vusnet.models.heads.balanced_subset`); the ``uncommon_rois`` come on top. Once the RPN
+            finds the cars the box sample holds up to a quarter of ``box_batch_size_per_image`` positives
+            per image, several per car, and the mask branch's four convs and deconvolution on all of them
+            become the largest cost of a training step. 0: every positive (torchvision, the paper).
         part_loss_weight, state_loss_weight: factors of L_part and L_state in the returned losses (1: the
             paper's plain sum of the terms).
         state_pos_weight: weight of the set items in L_state's cross-entropy (1: the paper).
@@ -71,6 +77,7 @@ class VUSRoIHeads(RoIHeads):
         part_pos_weight: float = 10.0,
         uncommon_rois: int = 0,
         roi_jitter: float = 0.1,
+        mask_rois_per_image: int = 0,
         part_loss_weight: float = 1.0,
         state_loss_weight: float = 1.0,
         state_pos_weight: float = 1.0,
@@ -100,6 +107,9 @@ class VUSRoIHeads(RoIHeads):
         if state_pos_weight <= 0:
             raise ValueError(f"model.state_pos_weight: expected > 0, got {state_pos_weight}")
         self.uncommon_rois = int(uncommon_rois)
+        if mask_rois_per_image < 0:
+            raise ValueError(f"model.mask_rois_per_image: expected >= 0 (0: every positive), got {mask_rois_per_image}")
+        self.mask_rois_per_image = int(mask_rois_per_image)
         self.roi_jitter = float(roi_jitter)
         if self.uncommon_rois:
             jittered_copies(torch.zeros(0, 4), self.uncommon_rois, self.roi_jitter, (1, 1))  # validates
@@ -137,10 +147,11 @@ class VUSRoIHeads(RoIHeads):
         losses = {"loss_classifier": loss_classifier, "loss_box_reg": loss_box_reg}
 
         # Positive RoIs and the GT instance each one is matched to (kept, unlike torchvision's forward),
-        # plus the extra RoIs of uncommon-state cars (``uncommon_rois``).
+        # at most ``mask_rois_per_image`` of them, plus the extra RoIs of uncommon-state cars (``uncommon_rois``).
         pos_props, pos_idx = [], []
         for props, lab, idx, t, shape in zip(proposals, labels, matched_idxs, targets, image_shapes, strict=True):
             pos = torch.where(lab > 0)[0]
+            pos = pos[balanced_subset(idx[pos], self.mask_rois_per_image)]
             extra_props, extra_idx = self.uncommon_roi_copies(t["boxes"], t["labels"], shape)
             pos_props.append(torch.cat([props[pos], extra_props.to(props.dtype)]))
             pos_idx.append(torch.cat([idx[pos], extra_idx.to(idx.device)]))

@@ -73,6 +73,8 @@ class VUSMaskRCNN(GeneralizedRCNN):
         part_pos_weight: positive-pixel weight of L_part's BCE (10 in the authors' code; 1 = plain mean).
         uncommon_rois, roi_jitter: RoIs per uncommon-state GT car added to the multi-task branch in training
             (its box and jittered copies; 0: none, the paper) and their side jitter (``VUSRoIHeads``).
+        mask_rois_per_image: positive RoIs per image that train the multi-task branch at most, the GT
+            instances taking turns (0: all, the paper; ``VUSRoIHeads``).
         part_loss_weight, state_loss_weight: factors of L_part and L_state (1: the paper's plain sum).
         state_pos_weight: weight of the set items in L_state's cross-entropy (1: the paper).
         person_head: also detect people: the person class (``CATEGORY_PERSON``, 3; ``num_classes`` grows to
@@ -119,6 +121,7 @@ class VUSMaskRCNN(GeneralizedRCNN):
         part_pos_weight: float = 10.0,
         uncommon_rois: int = 0,
         roi_jitter: float = 0.1,
+        mask_rois_per_image: int = 0,
         part_loss_weight: float = 1.0,
         state_loss_weight: float = 1.0,
         state_pos_weight: float = 1.0,
@@ -204,6 +207,7 @@ class VUSMaskRCNN(GeneralizedRCNN):
             part_pos_weight=part_pos_weight,
             uncommon_rois=uncommon_rois,
             roi_jitter=roi_jitter,
+            mask_rois_per_image=mask_rois_per_image,
             part_loss_weight=part_loss_weight,
             state_loss_weight=state_loss_weight,
             state_pos_weight=state_pos_weight,
