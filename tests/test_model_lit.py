@@ -63,6 +63,22 @@ def test_head_balance_options_are_off_in_the_model_configs():
     assert (on.uncommon_rois, on.state_pos_weight) == (4, 4.0)
 
 
+def test_only_the_cpu_default_caps_the_multi_task_rois():
+    """``mask_rois_per_image``: 16 in the CPU default (a speed setting), every positive (0, the paper and
+    the class default) in the paper's configs and in the VHI model and detector stage, whose figures were
+    measured that way."""
+    import inspect
+
+    from vusnet.models import VUSMaskRCNN
+
+    assert inspect.signature(VUSMaskRCNN).parameters["mask_rois_per_image"].default == 0
+    assert [compose_model(n).model.mask_rois_per_image for n in ("vus", "vus_light", "vus_cpu", "vhi")] == [0, 0, 16, 0]
+    with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
+        stage = compose("train", overrides=["experiment=vhi_detector"])
+        default = compose("train")
+    assert stage.model.model.mask_rois_per_image == 0 and default.model.model.mask_rois_per_image == 16
+
+
 def _loader(n_batches: int):
     images, targets = toy_batch(2 * n_batches)
     data = list(zip(images, targets, strict=True))

@@ -11,6 +11,7 @@ model:
   lr: 0.01
   model:
     person_head: true
+    mask_rois_per_image: 0      # every positive, as for those figures (vus_cpu caps it at 16)
     keypoint_layers: [256, 256, 256, 256]
 optimized_metric: val/segm_map
 paper: null

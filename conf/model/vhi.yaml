@@ -15,6 +15,7 @@ optimizer: sgd
 lr: 0.01
 model:
   person_head: true
+  mask_rois_per_image: 0          # every positive, as the VHI figures of the README were measured
   keypoint_layers: [256, 256, 256, 256]   # torchvision's keypoint R-CNN: eight of 512
 pairs_from: detected            # gt | detected: boxes of the training pairs (evaluation reports both)
 freeze_detector: false
