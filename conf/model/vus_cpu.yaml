@@ -14,7 +14,7 @@ model:
   box_batch_size_per_image: 128
   # Once the RPN finds the cars, the box sample's up to 32 positives per image (several per car) made the
   # mask branch the largest cost of a step: 16 per image, every car keeping one, is 1.28x faster per step
-  # of a trained network and ~1.2x per run, with the same test mAP (README, "runs").
+  # of a trained network and ~1.2x per run, its test mAP no lower over two seeds (README, "runs").
   mask_rois_per_image: 16
   # COCO mAP ranks every detection: keep low-scoring ones (up to box_detections_per_img per image).
   box_score_thresh: 0.001
