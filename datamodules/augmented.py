@@ -397,6 +397,33 @@ class EpochIndexSampler(torch.utils.data.Sampler):
         return -(-self.length // self.num_replicas)
 
 
+class RepeatedEpochSampler(torch.utils.data.SequentialSampler):
+    """``(epoch, index)`` keys of one fixed epoch in index order, whatever epoch :meth:`set_epoch` is given:
+    every epoch trains on the same samples, the same edits included.
+
+    For ``trainer.overfit_batches`` (``debug=overfit``): the losses of a few batches must go towards zero,
+    which edits drawn anew each epoch would prevent. A ``SequentialSampler`` because Lightning swaps any
+    other training sampler for one over plain indices when it overfits. ``skip`` as for
+    :class:`EpochIndexSampler`.
+    """
+
+    def __init__(self, length: int, epoch: int = 0):
+        super().__init__(range(int(length)))
+        self.length = int(length)
+        self.epoch = int(epoch)
+        self.skip = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        """Kept for the loaders that call it; the samples stay those of :attr:`epoch`."""
+
+    def __iter__(self):
+        skip, self.skip = self.skip, 0
+        return iter([(self.epoch, i) for i in range(skip, self.length)])
+
+    def __len__(self) -> int:
+        return self.length
+
+
 class LabelledDataset(torch.utils.data.Dataset):
     """Tensors of a dataset of ready-made labelled :class:`Sample` objects (VUS COCO, COCO, Cityscapes...).
 

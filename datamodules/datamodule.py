@@ -18,7 +18,7 @@ from collections.abc import Callable
 import lightning as L
 import torch
 
-from datamodules.augmented import EpochIndexSampler
+from datamodules.augmented import EpochIndexSampler, RepeatedEpochSampler
 from datamodules.sample import collate, collate_packed, unpack_batch
 
 log = logging.getLogger(__name__)
@@ -236,7 +236,11 @@ class VUSDataModule(L.LightningDataModule):
         ds = self.dataset("train")
         if ds is None:
             raise RuntimeError("data: no train dataset configured")
-        sampler = EpochIndexSampler(len(ds), shuffle=self.shuffle, seed=self.seed)
+        sampler: EpochIndexSampler | RepeatedEpochSampler
+        if self.trainer is not None and self.trainer.overfit_batches > 0:
+            sampler = RepeatedEpochSampler(len(ds))  # the same few batches, the same edits, every epoch
+        else:
+            sampler = EpochIndexSampler(len(ds), shuffle=self.shuffle, seed=self.seed)
         if self.trainer is not None:
             sampler.set_epoch(self.trainer.current_epoch)
         # Its own generator: making an iterator draws the workers' base seed from it, not from the global

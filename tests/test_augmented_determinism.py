@@ -87,3 +87,47 @@ def test_a_broken_image_is_skipped_counted_and_named(cache, tmp_path, caplog):
     assert any(str(broken) in r.getMessage() for r in caplog.records)
     assert sum(str(bad_parts) in r.getMessage() for r in caplog.records) == 1
     assert "edit/edited" in t0["sample_stats"] and image.shape[0] == 3
+
+
+def test_overfitting_repeats_the_same_samples_every_epoch(cache):
+    """trainer.overfit_batches (debug=overfit): every epoch trains on epoch 0's first samples, in order, the
+    edits included, through a sampler Lightning keeps; the loader's resume state still works."""
+    from types import SimpleNamespace
+
+    from datamodules.augmented import RepeatedEpochSampler
+
+    train = functools.partial(
+        AugmentedDataset,
+        source=SyntheticSceneSource(WORLD, cache_root=cache),
+        edit=EDIT,
+        seed=0,
+        transform=TrainTransform(size=(160, 128)),
+    )
+    dm = VUSDataModule(train=train, batch_size=2, num_workers=0, seed=0)
+    dm.setup("fit")
+    epochs = []
+    for epoch in (0, 3):
+        dm.trainer = SimpleNamespace(overfit_batches=3, current_epoch=epoch)
+        loader = dm.train_dataloader()
+        assert isinstance(loader.sampler, torch.utils.data.SequentialSampler)
+        loader.sampler.set_epoch(epoch + 1)  # what Lightning calls at an epoch's start
+        epochs.append(list(loader))
+    assert _same(epochs[0], epochs[1])
+    ds = dm.dataset("train")
+    first = [ds[(0, i)] for i in range(len(ds))]
+    assert all(
+        torch.equal(img, f[0]) for (images, _), f in zip(epochs[0], first[::2], strict=True) for img in images[:1]
+    )
+    assert any((t["labels"] == 2).any() for _, ts in epochs[0] for t in ts), "no edited car: the check would be empty"
+    # Without overfitting, epochs draw new edits (the loader's usual sampler).
+    dm.trainer = None
+    assert not isinstance(dm.train_dataloader().sampler, RepeatedEpochSampler)
+    # The resume state: one batch done -> a resumed loader starts at the second.
+    dm.trainer = SimpleNamespace(overfit_batches=3, current_epoch=0)
+    loader = dm.train_dataloader()
+    loader.progress = lambda: (1, len(loader))
+    state = loader.state_dict()
+    assert state == {"epoch": 0, "batches_done": 1, "complete": False}
+    resumed = dm.train_dataloader()
+    resumed.load_state_dict(state)
+    assert _same(list(resumed), epochs[0][1:])

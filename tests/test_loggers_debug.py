@@ -131,3 +131,24 @@ def test_fast_dev_run_trains_one_batch(tmp_path):
     assert status["status"] == "completed" and status["tags"] == ["debug"]
     assert status["global_step"] == 1  # fast_dev_run: one training batch
     assert not (tmp_path / "r" / "tensorboard").exists()  # debug: no loggers
+
+
+@pytest.mark.slow
+def test_overfit_debug_run_completes_with_checkpoints(tmp_path):
+    # debug=overfit replaces the training sampler; the checkpoints store the loader's state from it.
+    env = {**os.environ, "VUSNET_OUTPUTS": str(tmp_path)}
+    run = tmp_path / "r"
+    args = ["experiment=tiny", "debug=overfit", "run_test=false", "hydra.run.dir=" + str(run)]
+    proc = subprocess.run(
+        [sys.executable, "-m", "vusnet.cli.train", *args],
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    status = json.loads((run / "status.json").read_text())
+    assert status["status"] == "completed" and status["global_step"] == 4  # experiment=tiny's max_steps
+    assert (run / "checkpoints" / "last.ckpt").is_file() and (run / "checkpoints" / "best.ckpt").is_file()
+    assert "turning off the train dataloader shuffling" not in proc.stderr  # the sampler Lightning keeps

@@ -419,3 +419,30 @@ def test_heads_on_boxes_reproduce_the_inference_outputs_of_those_boxes(state_hea
     assert model.training and empty == [{}, {}]
     bare = light_model(part_head=False, state_head="none").eval()
     assert bare.heads_on_boxes(images, [out[0]["boxes"], out[1]["boxes"]]) == [{}, {}]
+
+
+def test_part_and_state_heads_fit_a_fixed_batch():
+    """Trained on one fixed batch, the part channel and the state head learn its targets, and the heads
+    run on the GT boxes (what the evaluator's gtbox_* metrics read) return what was learnt: the uncommon
+    car's part (the left half of its box) and its state item. A head whose gradient is lost, or an
+    inference path that reads another channel than training wrote, fails here."""
+    images, targets = tiny_batch()
+    model = light_model(uncommon_rois=2).train()
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=1e-3)
+    for _ in range(25):  # about 20 steps reach it with this seed
+        loss = sum(model(images, [dict(t) for t in targets]).values())
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 10.0)
+        opt.step()
+    out = model.heads_on_boxes(images, [t["boxes"][:2] for t in targets])
+    for o, t in zip(out, targets, strict=True):
+        part = o["part_masks"][1, 0] >= 0.5
+        truth = t["part_masks"][1].bool()
+        iou = float((part & truth).sum() / (part | truth).sum())
+        whole_car = float(truth.sum() / t["masks"][1].bool().sum())  # the whole car taken as the part
+        assert iou > 0.7 > whole_car
+        states = o["states"]
+        assert float(states[1, 1]) > 0.5 > float(states[1].clone().index_fill_(0, torch.tensor([1]), 0).max())
+        assert float(states[0, 0]) > 0.5 > float(states[0, 1:].max())  # the common car: its own item
