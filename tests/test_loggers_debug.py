@@ -107,47 +107,30 @@ def test_print_config_prints_a_tree(capsys):
     assert capsys.readouterr().out == ""
 
 
+def _debug_run(tmp_path, *overrides: str) -> tuple[subprocess.CompletedProcess, Path]:
+    """``vusnet-train experiment=tiny OVERRIDES`` in a subprocess; the run folder is ``tmp_path / "r"``."""
+    run = tmp_path / "r"
+    env = {**os.environ, "VUSNET_OUTPUTS": str(tmp_path)}
+    args = [sys.executable, "-m", "vusnet.cli.train", "experiment=tiny", *overrides, "hydra.run.dir=" + str(run)]
+    proc = subprocess.run(args, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    return proc, run
+
+
 @pytest.mark.slow
 def test_fast_dev_run_trains_one_batch(tmp_path):
-    env = {**os.environ, "VUSNET_OUTPUTS": str(tmp_path)}
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "vusnet.cli.train",
-            "experiment=tiny",
-            "debug=fdr",
-            "hydra.run.dir=" + str(tmp_path / "r"),
-        ],
-        cwd=REPO,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert proc.returncode == 0, proc.stderr[-4000:]
+    proc, run = _debug_run(tmp_path, "debug=fdr")
     assert proc.stdout.startswith("CONFIG") or "\nCONFIG\n" in proc.stdout  # extras.print_config
-    status = json.loads((tmp_path / "r" / "status.json").read_text())
+    status = json.loads((run / "status.json").read_text())
     assert status["status"] == "completed" and status["tags"] == ["debug"]
     assert status["global_step"] == 1  # fast_dev_run: one training batch
-    assert not (tmp_path / "r" / "tensorboard").exists()  # debug: no loggers
+    assert not (run / "tensorboard").exists()  # debug: no loggers
 
 
 @pytest.mark.slow
 def test_overfit_debug_run_completes_with_checkpoints(tmp_path):
     # debug=overfit replaces the training sampler; the checkpoints store the loader's state from it.
-    env = {**os.environ, "VUSNET_OUTPUTS": str(tmp_path)}
-    run = tmp_path / "r"
-    args = ["experiment=tiny", "debug=overfit", "run_test=false", "hydra.run.dir=" + str(run)]
-    proc = subprocess.run(
-        [sys.executable, "-m", "vusnet.cli.train", *args],
-        cwd=REPO,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert proc.returncode == 0, proc.stderr[-4000:]
+    proc, run = _debug_run(tmp_path, "debug=overfit", "run_test=false")
     status = json.loads((run / "status.json").read_text())
     assert status["status"] == "completed" and status["global_step"] == 4  # experiment=tiny's max_steps
     assert (run / "checkpoints" / "last.ckpt").is_file() and (run / "checkpoints" / "best.ckpt").is_file()
