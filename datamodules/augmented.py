@@ -409,7 +409,6 @@ class RepeatedEpochSampler(torch.utils.data.SequentialSampler):
 
     def __init__(self, length: int, epoch: int = 0):
         super().__init__(range(int(length)))
-        self.length = int(length)
         self.epoch = int(epoch)
         self.skip = 0
 
@@ -418,10 +417,7 @@ class RepeatedEpochSampler(torch.utils.data.SequentialSampler):
 
     def __iter__(self):
         skip, self.skip = self.skip, 0
-        return iter([(self.epoch, i) for i in range(skip, self.length)])
-
-    def __len__(self) -> int:
-        return self.length
+        return iter([(self.epoch, i) for i in range(skip, len(self))])
 
 
 class LabelledDataset(torch.utils.data.Dataset):

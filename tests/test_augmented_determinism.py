@@ -20,7 +20,7 @@ def cache(tmp_path_factory):
     return tmp_path_factory.mktemp("synth")
 
 
-def _batches(cache, workers: int, seed: int = 0, epoch: int = 0) -> list:
+def _datamodule(cache, workers: int = 0, seed: int = 0) -> VUSDataModule:
     train = functools.partial(
         AugmentedDataset,
         source=SyntheticSceneSource(WORLD, cache_root=cache),
@@ -30,7 +30,11 @@ def _batches(cache, workers: int, seed: int = 0, epoch: int = 0) -> list:
     )
     dm = VUSDataModule(train=train, batch_size=2, num_workers=workers, seed=seed)
     dm.setup("fit")
-    loader = dm.train_dataloader()
+    return dm
+
+
+def _batches(cache, workers: int, seed: int = 0, epoch: int = 0) -> list:
+    loader = _datamodule(cache, workers, seed).train_dataloader()
     loader.sampler.set_epoch(epoch)
     return list(loader)
 
@@ -96,15 +100,7 @@ def test_overfitting_repeats_the_same_samples_every_epoch(cache):
 
     from datamodules.augmented import RepeatedEpochSampler
 
-    train = functools.partial(
-        AugmentedDataset,
-        source=SyntheticSceneSource(WORLD, cache_root=cache),
-        edit=EDIT,
-        seed=0,
-        transform=TrainTransform(size=(160, 128)),
-    )
-    dm = VUSDataModule(train=train, batch_size=2, num_workers=0, seed=0)
-    dm.setup("fit")
+    dm = _datamodule(cache)
     epochs = []
     for epoch in (0, 3):
         dm.trainer = SimpleNamespace(overfit_batches=3, current_epoch=epoch)
@@ -114,10 +110,7 @@ def test_overfitting_repeats_the_same_samples_every_epoch(cache):
         epochs.append(list(loader))
     assert _same(epochs[0], epochs[1])
     ds = dm.dataset("train")
-    first = [ds[(0, i)] for i in range(len(ds))]
-    assert all(
-        torch.equal(img, f[0]) for (images, _), f in zip(epochs[0], first[::2], strict=True) for img in images[:1]
-    )
+    assert all(torch.equal(images[0], ds[(0, 2 * b)][0]) for b, (images, _) in enumerate(epochs[0]))
     assert any((t["labels"] == 2).any() for _, ts in epochs[0] for t in ts), "no edited car: the check would be empty"
     # Without overfitting, epochs draw new edits (the loader's usual sampler).
     dm.trainer = None

@@ -151,7 +151,8 @@ class VUSRoIHeads(RoIHeads):
         pos_props, pos_idx = [], []
         for props, lab, idx, t, shape in zip(proposals, labels, matched_idxs, targets, image_shapes, strict=True):
             pos = torch.where(lab > 0)[0]
-            pos = pos[balanced_subset(idx[pos], self.mask_rois_per_image)]
+            if self.mask_rois_per_image:
+                pos = pos[balanced_subset(idx[pos], self.mask_rois_per_image)]
             extra_props, extra_idx = self.uncommon_roi_copies(t["boxes"], t["labels"], shape)
             pos_props.append(torch.cat([props[pos], extra_props.to(props.dtype)]))
             pos_idx.append(torch.cat([idx[pos], extra_idx.to(idx.device)]))
