@@ -81,3 +81,23 @@ def test_lamps_region_is_measured_against_the_lit_render(world, monkeypatch):
         lamps = fid[w]["envmap"]["regions"]["lamps"]
         assert lamps["count"] >= 1
         assert lamps["psnr"] > fid[w]["envmap"]["unedited_regions"]["lamps"]["psnr"]
+
+
+def test_grain_brings_the_synthesised_regions_to_the_renders_noise(world, monkeypatch):
+    """The world's renders carry sensor noise everywhere; without grain the reverse side and the opening the
+    edit synthesises are smooth, with it they are not. (The level follows the edit's own brightness, which
+    need not be the truth's: a reverse side shaded too dark gets the darker pixels' stronger noise.)"""
+    import vusnet.bench.augment as bench
+
+    monkeypatch.setattr(bench, "MIN_REGION_PIXELS", 1)
+    on, off = paired_fidelity(world), paired_fidelity(world, grain=False)
+    assert on["grain"] and not off["grain"]
+    measured = 0
+    for r in ("reverse_side", "opening"):
+        a, b = on["inverse"]["envmap"]["regions"][r], off["inverse"]["envmap"]["regions"][r]
+        if math.isnan(a["noise"]):
+            continue
+        measured += 1
+        assert b["noise"] < 0.5 * b["truth_noise"], (r, b)
+        assert a["noise"] > max(0.5 * a["truth_noise"], 2.0 * b["noise"]), (r, a, b)
+    assert measured >= 1

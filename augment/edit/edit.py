@@ -30,6 +30,7 @@ import numpy as np
 
 from augment.camera import pose_to_rt
 from augment.edit.composite import composite_layer
+from augment.edit.grain import Grain, add_grain, estimate_grain
 from augment.edit.invisible import estimate_env_map, fill_interior, interior_patch, material_for, shade_reverse_side
 from augment.edit.labels import CarLabel, build_labels, pixels_by_car
 from augment.edit.lights import lamp_colours, light_lamp
@@ -218,10 +219,13 @@ def apply_car_edit(
     timings: dict,
     pool: RasterPool | None = None,
     regions: dict[str, np.ndarray] | None = None,
+    grain: Grain | None = None,
 ) -> dict | None:
     """Apply one car's edit in place (image and scene state). Returns the label info for
     :func:`~augment.edit.labels.build_labels` or None when nothing of the car could be edited.
-    ``regions``: (H, W) bool masks per :data:`REGIONS` name, updated with the pixels written."""
+    ``regions``: (H, W) bool masks per :data:`REGIONS` name, updated with the pixels written.
+    ``grain``: the source image's noise, topped up in the outer side, reverse side and opening
+    (``augment.edit.grain``; None: the synthesised pixels stay as smooth as they come)."""
     H, W = scene.size
     i = edit.car_index
     car = scene.cars[i]
@@ -287,6 +291,9 @@ def apply_car_edit(
                     layer[ir, ic] = interior_patch(image, ir + crop.y0, ic + crop.x0, rng)
                 else:
                     layer[ir, ic] = fill_interior(ir.size, config.interior, rng, gray=config.gray)
+            if grain is not None:
+                for written in (front, reverse, interior):
+                    add_grain(layer, written, grain, rng)
             layer_mask = cov | uncovered
             layer_depth = np.where(cov, r.depth, state.depth[sl]).astype(np.float32)
             layer_face = np.where(cov, r.face_id, -1).astype(np.int32)
@@ -376,13 +383,18 @@ def edit_scene(
         t = time.perf_counter()
         env = estimate_env_map(scene.image)
         _tick(timings, "invisible", t)
+    grain = None
+    if config.grain and any(e.motions for e in edits):
+        t = time.perf_counter()
+        grain = estimate_grain(scene.image)
+        _tick(timings, "invisible", t)
     # Far to near: a nearer edited car is composited over a farther one.
     order = sorted(edits, key=lambda e: -float(pose_to_rt(scene.cars[e.car_index].pose)[1][2]))
     info: dict[int, dict] = {}
     applied = []
     regions = {name: np.zeros(scene.size, dtype=bool) for name in REGIONS} if record_regions else None
     for e in order:
-        res = apply_car_edit(image, state, scene, e, config, rng, env, timings, pool, regions)
+        res = apply_car_edit(image, state, scene, e, config, rng, env, timings, pool, regions, grain)
         if res is not None:
             info[e.car_index] = res
             applied.append(e)

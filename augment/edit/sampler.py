@@ -52,6 +52,8 @@ class EditConfig:
             another width scales them by the area ratio (None: thresholds in the scene's own pixels).
         warp: ``inverse`` | ``forward_knn`` (paper); interior: ``gray`` | ``dark`` | ``patch``;
         envmap: ``image`` | ``none``; bilateral: apply the filter after forward_knn; gray: interior level.
+        grain: top up the sensor noise of the pixels an edit synthesises (outer side, reverse side,
+            opening) to the source image's level (``augment.edit.grain``); False leaves them smooth.
         relight: with ``envmap=image``, relight the moved part's outer side for its new orientation
             (``augment.edit.movable.relight_moved``); False keeps the warped colours as they are.
         p_human: probability that an edited car with an opened door, trunk or bonnet gets a person
@@ -85,6 +87,7 @@ class EditConfig:
     bilateral: bool = True
     gray: int = 72
     relight: bool = True
+    grain: bool = True
     p_human: float = 0.0
     max_humans: int = 2
     p_bystander: float = 0.0

@@ -21,3 +21,5 @@ edit:
   envmap: image          # image | none (the paper's "w/o env. map" ablation)
   bilateral: true
   gray: 72
+  relight: true          # relight the moved outer side for its new orientation (with envmap=image)
+  grain: true            # top up the sensor noise of the synthesised pixels to the source image's level

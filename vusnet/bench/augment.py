@@ -26,7 +26,10 @@ closed image as the do-nothing reference. Two sources (``fidelity_source``):
   over the same pixels). The lamps' region comes from a second edit of each pair with the pair's light
   state on as well (``opening.json`` ``light``), against ``lit.png``; the whole part and the other regions
   are those of the opening alone. ``relight=false`` turns off the outer side's relighting
-  (``EditConfig.relight``).
+  (``EditConfig.relight``), ``grain=false`` the sensor grain of the synthesised pixels
+  (``EditConfig.grain``). Per region also the noise level (``.regions.<region>.noise``, sRGB levels: the
+  MAD of a high-pass residual, as ``augment.edit.grain`` measures it) of the edit and of the truth
+  (``.truth_noise``) over the same pixels: an edit smoother than the truth shows its part by that alone.
 * ``real``: real models posed by real pose files, rendered by :func:`render_shaded` closed and opened
   (stand-in renders); region: the opened part where it is the nearest surface. JSON: ``fidelity_real.*``.
 * ``both``: the two, two tables.
@@ -36,7 +39,7 @@ Usage::
     vusnet-bench augment [repeat=3] [train_width=1333] [speed=true] [fidelity=false]
                          [fidelity_source=synthetic|real|both] [pairs=24] [fidelity_resolution=846x677]
                          [world_models=synthetic|real] [world=DIR] [models_dir=...] [parts_dir=DIR|auto]
-                         [poses_dir=...] [relight=true] [out=FILE]
+                         [poses_dir=...] [relight=true] [grain=true] [out=FILE]
 
 ``world=DIR``: an existing world built with ``paired=true`` (skips the build).
 """
@@ -123,13 +126,16 @@ class _FidelityAccumulator:
     each against the unedited image over the same pixels.
     """
 
-    def __init__(self, relight: bool = True):
+    def __init__(self, relight: bool = True, grain: bool = True):
         self.relight = relight
+        self.grain = grain
         self.values = {(w, e): ([], []) for w in WARP_NAMES for e in ENVMAP_KEYS}
         self.unedited = ([], [])
         self.wins = {k: 0 for k in self.values}  # pairs where the edit's PSNR beats the unedited image's
         self.regions = {(w, e): {r: [] for r in REGIONS} for w in WARP_NAMES for e in ENVMAP_KEYS}
         self.unedited_regions = {(w, e): {r: [] for r in REGIONS} for w in WARP_NAMES for e in ENVMAP_KEYS}
+        # noise level of the edit and of the truth per region: (edit, truth) pairs
+        self.noise = {(w, e): {r: [] for r in REGIONS} for w in WARP_NAMES for e in ENVMAP_KEYS}
         self.count = 0
 
     def measure(
@@ -154,7 +160,9 @@ class _FidelityAccumulator:
         self.unedited[1].append(s0)
         for w in WARP_NAMES:
             for e in ENVMAP_KEYS:
-                cfg = EditConfig(warp=w, envmap="image" if e == "envmap" else "none", relight=self.relight)
+                cfg = EditConfig(
+                    warp=w, envmap="image" if e == "envmap" else "none", relight=self.relight, grain=self.grain
+                )
                 res = edit_scene(
                     scene, np.random.default_rng(0), cfg, edits=[CarEdit(car_index, motion, ())], record_regions=True
                 )
@@ -168,7 +176,10 @@ class _FidelityAccumulator:
                     if int(mask.sum()) >= MIN_REGION_PIXELS:
                         self.regions[(w, e)][name].append(_psnr(res.image, truth, mask))
                         self.unedited_regions[(w, e)][name].append(_psnr(scene.image, truth, mask))
-                if light is not None and lit_truth is not None:
+                        noise = _noise_level(res.image, mask), _noise_level(truth, mask)
+                        if not np.isnan(noise[0]):
+                            self.noise[(w, e)][name].append(noise)
+                if light is not None and lit_truth is not None:  # lamps keep the source's texture: no noise figure
                     lit = edit_scene(
                         scene,
                         np.random.default_rng(0),
@@ -183,8 +194,12 @@ class _FidelityAccumulator:
         self.count += 1
 
     def result(self) -> dict:
-        def region_medians(values: dict[str, list]) -> dict:
-            return {r: {"psnr": median(v) if v else float("nan"), "count": len(v)} for r, v in values.items()}
+        def region_medians(values: dict[str, list], noise: dict[str, list] | None = None) -> dict:
+            out = {r: {"psnr": median(v) if v else float("nan"), "count": len(v)} for r, v in values.items()}
+            for r, pairs in (noise or {}).items():
+                out[r]["noise"] = median([a for a, _ in pairs]) if pairs else float("nan")
+                out[r]["truth_noise"] = median([b for _, b in pairs]) if pairs else float("nan")
+            return out
 
         out = {
             w: {
@@ -192,7 +207,7 @@ class _FidelityAccumulator:
                     "psnr": median(self.values[(w, e)][0]),
                     "ssim": median(self.values[(w, e)][1]),
                     "beats_unedited": self.wins[(w, e)] / self.count if self.count else float("nan"),
-                    "regions": region_medians(self.regions[(w, e)]),
+                    "regions": region_medians(self.regions[(w, e)], self.noise[(w, e)]),
                     "unedited_regions": region_medians(self.unedited_regions[(w, e)]),
                 }
                 for e in ENVMAP_KEYS
@@ -202,6 +217,7 @@ class _FidelityAccumulator:
         out["unedited"] = {"psnr": median(self.unedited[0]), "ssim": median(self.unedited[1])}
         out["count"] = self.count
         out["relight"] = self.relight
+        out["grain"] = self.grain
         return out
 
 
@@ -211,13 +227,25 @@ def _psnr(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:
     return float(10 * np.log10(255.0**2 / max(float(np.mean(d * d)), 1e-10)))
 
 
-def _fidelity(models, pose_files, size, max_pairs=24, seed=0, relight=True) -> dict:
+def _noise_level(image: np.ndarray, mask: np.ndarray) -> float:
+    """Noise std (sRGB levels) of ``image``'s gray level over ``mask`` two pixels in from its border: the
+    residual's MAD as ``augment.edit.grain`` measures it (NaN with fewer than 30 such pixels)."""
+    from augment.edit.grain import _MAD, _RESIDUAL_GAIN, _residual
+
+    inner = cv2.erode(mask.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    if inner.sum() < 30:
+        return float("nan")
+    gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    return float(_MAD * np.median(np.abs(_residual(gray)[inner])) / _RESIDUAL_GAIN)
+
+
+def _fidelity(models, pose_files, size, max_pairs=24, seed=0, relight=True, grain=True) -> dict:
     """Stand-in renders of real models (:func:`render_shaded`) closed and opened; ``fidelity_real.*``."""
     from augment.edit import PartMotion, car_stats, render_scene
     from augment.edit.movable import render_opened
 
     rng = np.random.default_rng(seed)
-    acc = _FidelityAccumulator(relight)
+    acc = _FidelityAccumulator(relight, grain)
     for cars in pose_files:
         if acc.count >= max_pairs:
             break
@@ -373,14 +401,14 @@ class PairedWorldScenes:
         return Scene(image=pair.closed, K=np.asarray(meta["K"], np.float64), cars=cars, image_id=pair.pair_id)
 
 
-def paired_fidelity(world_dir: str | Path, min_region: int = 50, relight: bool = True) -> dict:
+def paired_fidelity(world_dir: str | Path, min_region: int = 50, relight: bool = True, grain: bool = True) -> dict:
     """Fidelity over every pair of a paired world (``fidelity.*``); pairs whose opened part shows fewer
     than ``min_region`` pixels in the ground truth are skipped and counted (``skipped_small_region``)."""
     from augment.edit import PartMotion
     from datamodules.synthetic import load_pairs
 
     scenes = PairedWorldScenes(world_dir)
-    acc = _FidelityAccumulator(relight)
+    acc = _FidelityAccumulator(relight, grain)
     pairs = load_pairs(world_dir)
     skipped = 0
     for pair in pairs:
@@ -416,6 +444,15 @@ def _print_fidelity(title: str, fid: dict) -> None:
             rows.append([w, e] + [f"{reg[r]['psnr']:.2f} ({reg[r]['count']})" for r in REGIONS])
             rows.append(["  unedited, same pixels", ""] + [f"{une[r]['psnr']:.2f}" for r in REGIONS])
     print_table(["warp", "envmap", *REGIONS], rows)
+    print(f"\nmedian noise level by region, edit / truth (sRGB levels, high-pass MAD), grain={fid['grain']}")
+    noisy = [r for r in REGIONS if r != "lamps"]
+    rows = [
+        [w, e]
+        + [f"{fid[w][e]['regions'][r]['noise']:.2f} / {fid[w][e]['regions'][r]['truth_noise']:.2f}" for r in noisy]
+        for w in WARP_NAMES
+        for e in ENVMAP_KEYS
+    ]
+    print_table(["warp", "envmap", *noisy], rows)
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -444,6 +481,7 @@ def main(argv: list[str]) -> dict:
             "parts_dir": "auto",
             "poses_dir": str(SHARED_DIR / "apollocar3d" / "car_poses"),
             "relight": True,
+            "grain": True,
             "out": "",
         },
     )
@@ -492,13 +530,13 @@ def main(argv: list[str]) -> dict:
                 args["poses_dir"],
             )
             world = ensure_world(settings, progress=False)
-        fid = paired_fidelity(world, relight=args["relight"])
+        fid = paired_fidelity(world, relight=args["relight"], grain=args["grain"])
         fid["world"] = str(world)
         fid["world_models"] = args["world_models"] if not args["world"] else "given"
         result["fidelity"] = fid
         _print_fidelity(f"fidelity, synthetic world paired renders ({world.name})", fid)
     if args["fidelity"] and source in ("real", "both"):
-        fid = _fidelity(models, poses, half, max_pairs=args["pairs"], relight=args["relight"])
+        fid = _fidelity(models, poses, half, max_pairs=args["pairs"], relight=args["relight"], grain=args["grain"])
         result["fidelity_real"] = fid
         _print_fidelity(f"fidelity, real models, stand-in renders at {half[0]}x{half[1]}", fid)
     write_json(result, "augment", args["out"] or None)
