@@ -20,7 +20,7 @@ import numpy as np
 #: Brightness bins (of the blurred gray level, 0-255) the noise level is measured in.
 BINS = 8
 #: A bin needs this many flat pixels to be measured; others take the nearest measured bin's level.
-MIN_BIN_PIXELS = 200
+MIN_BIN_PIXELS = 100
 #: Std of the residual ``x - GaussianBlur(x, 1)`` of white noise of unit std (the filter's gain).
 _RESIDUAL_GAIN = float(np.sqrt(1.0 - 2.0 / (2 * np.pi) + 1.0 / (4 * np.pi)))
 _MAD = 1.4826  # std of a normal distribution per median absolute deviation
@@ -45,9 +45,10 @@ class Grain:
 
 #: The measurement reads a grid of tiles (``TILES`` rows x columns of ``TILE`` pixels, spread evenly
 #: over the image) with ``_MARGIN`` pixels around each for the filters: noise is the same everywhere, so a
-#: fifth of a 846x677 image measures it as well as the whole, at a fraction of the cost.
-TILES = (6, 8)
-TILE = 40
+#: twelfth of a 846x677 image (80 tiles, 46 000 pixels), spread over all of it so that its dark and bright
+#: parts count, measures it as well as the whole at a fraction of the cost.
+TILES = (8, 10)
+TILE = 24
 _MARGIN = 4
 
 
@@ -121,19 +122,23 @@ def add_grain(layer: np.ndarray, region: np.ndarray, grain: Grain, rng: np.rando
     channel, ``target`` the image's level at the region's median gray level. One normal draw per pixel
     serves all three channels.
     """
-    n = int(region.sum())
+    rows, cols = np.nonzero(region)
+    n = rows.size
     if n == 0:
         return
-    rows, cols = np.nonzero(region)
     vals = layer[rows, cols]
     level = float(np.median(vals @ np.array([0.299, 0.587, 0.114], np.float32)))
     target = grain.at(level)
     if not np.any(target > 0):
         return
+    # the region's own noise, within its box (and the filter's reach around it)
+    y0, x0 = max(int(rows.min()) - _MARGIN, 0), max(int(cols.min()) - _MARGIN, 0)
+    y1, x1 = int(rows.max()) + _MARGIN + 1, int(cols.max()) + _MARGIN + 1
+    box = region[y0:y1, x0:x1]
     own = np.zeros(3, dtype=np.float32)
-    inner = cv2.erode(region.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    inner = cv2.erode(box.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
     if inner.sum() >= 30:
-        res = np.abs(_residual(layer))[inner]
+        res = np.abs(_residual(layer[y0:y1, x0:x1]))[inner]
         own = _MAD * np.median(res, axis=0) / _RESIDUAL_GAIN
     add = np.sqrt(np.maximum(target.astype(np.float64) ** 2 - own.astype(np.float64) ** 2, 0.0))
     if not np.any(add > 0):

@@ -15,4 +15,5 @@ models_dir: ${vusnet_shared:}/apollocar3d/car_models_json
 parts_dir: auto
 poses_dir: ${vusnet_shared:}/apollocar3d/car_poses
 relight: true  # relight the moved outer side (EditConfig.relight); false: the warped colours as they are
+grain: true  # top up the sensor noise of the synthesised pixels (EditConfig.grain); false: leave them smooth
 out: ""
