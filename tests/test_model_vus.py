@@ -413,6 +413,16 @@ def test_heads_on_boxes_reproduce_the_inference_outputs_of_those_boxes(state_hea
         assert o["part_masks"].shape == r["part_masks"].shape
         torch.testing.assert_close(o["part_masks"], r["part_masks"], atol=1e-4, rtol=0)  # boxes scaled back and forth
         torch.testing.assert_close(o["states"], r["states"], atol=1e-4, rtol=0)
+    # One backbone pass for both gives the same detections and the same heads on the boxes.
+    gt = [r["boxes"][:2] for r in out]
+    detections, shared = model.detect_and_heads_on_boxes(images, gt)
+    for r, d in zip(out, detections, strict=True):
+        assert set(d) == set(r)
+        for k in r:
+            torch.testing.assert_close(d[k], r[k])
+    for a, b in zip(shared, model.heads_on_boxes(images, gt), strict=True):
+        torch.testing.assert_close(a["part_masks"], b["part_masks"])
+        torch.testing.assert_close(a["states"], b["states"])
     # Training mode is kept, no box gives empty results, and a network without those heads returns none.
     model.train()
     empty = model.heads_on_boxes(images, [torch.zeros(0, 4), torch.zeros(0, 4)])

@@ -225,10 +225,18 @@ class VUSLitModule(L.LightningModule):
     # ----------------------------------------------------------------------------------- evaluation
     def _eval_step(self, batch, batch_idx: int, evaluator: VUSEvaluator, stage: str) -> None:
         images, targets = self.unpack(batch)
-        preds = self.model(images)
+        on_boxes = None
+        if (
+            self.hparams.get("gt_box_heads", True)
+            and targets is not None
+            and hasattr(self.model, "detect_and_heads_on_boxes")
+        ):
+            # one backbone pass for the detections and for the heads on the GT boxes
+            preds, on_boxes = self.model.detect_and_heads_on_boxes(images, [t["boxes"] for t in targets])
+        else:
+            preds = self.model(images)
         preds_cpu = [{k: v.detach().cpu() for k, v in p.items()} for p in preds]
-        if self.hparams.get("gt_box_heads", True) and targets is not None and hasattr(self.model, "heads_on_boxes"):
-            on_boxes = self.model.heads_on_boxes(images, [t["boxes"] for t in targets])
+        if on_boxes is not None:
             for p, extra in zip(preds_cpu, on_boxes, strict=True):
                 p.update({f"gt_box_{k}": v.detach().cpu() for k, v in extra.items()})
         targets_cpu = [

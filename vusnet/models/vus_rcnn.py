@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import warnings
+from typing import cast
 
 import torch
 from torch import Tensor
@@ -312,26 +313,44 @@ class VUSMaskRCNN(GeneralizedRCNN):
         (n_i, 1, H, W) probabilities pasted into the image (absent without a part head) and ``states``
         (n_i, S) probabilities (absent without a state head). Runs the backbone in eval mode.
         """
+        return self.detect_and_heads_on_boxes(images, boxes, detect=False)[1]
+
+    @torch.no_grad()
+    def detect_and_heads_on_boxes(
+        self, images: list[Tensor], boxes: list[Tensor], detect: bool = True
+    ) -> tuple[list[dict[str, Tensor]] | None, list[dict[str, Tensor]]]:
+        """Inference (what ``forward(images)`` returns in eval mode) and :meth:`heads_on_boxes` from one
+        backbone pass: ``(detections, on_boxes)``; ``detect=False`` skips the detector (detections None).
+        Evaluation runs both on every batch, and the backbone is most of the cost of either."""
         out: list[dict[str, Tensor]] = [{} for _ in images]
         counts = [len(b) for b in boxes]
-        if (not self.part_head and self.roi_heads.state_head is None) or sum(counts) == 0:
-            return out
+        on_boxes = (self.part_head or self.roi_heads.state_head is not None) and sum(counts) > 0
+        if not detect and not on_boxes:
+            return None, out
         was_training = self.training
         self.eval()
         try:
-            original = [tuple(im.shape[-2:]) for im in images]
+            original = [cast(tuple[int, int], tuple(im.shape[-2:])) for im in images]
             batch, _ = self.transform(images)
+            features = self.backbone(batch.tensors)
+            detections = None
+            if detect:
+                proposals, _ = self.rpn(batch, features)
+                found, _ = self.roi_heads(features, proposals, batch.image_sizes)
+                detections = self.transform.postprocess(found, batch.image_sizes, original)
+            if not on_boxes:
+                return detections, out
             scaled = [resize_boxes(b.float(), o, s) for b, o, s in zip(boxes, original, batch.image_sizes, strict=True)]
-            branch = self.roi_heads.mask_branch(self.backbone(batch.tensors), scaled, batch.image_sizes)
+            branch = self.roi_heads.mask_branch(features, scaled, batch.image_sizes)
             if branch["part_masks"] is not None:
                 parts = branch["part_masks"][:, None].split(counts)
                 for o, p, b, size in zip(out, parts, boxes, original, strict=True):
                     # float32 boxes and masks: under bf16 autocast, box pixels would round to 4-8 px
                     o["part_masks"] = paste_masks_in_image(p.float(), b.float(), size)
             if branch["states"] is not None:
-                for o, s in zip(out, branch["states"].split(counts), strict=True):
-                    o["states"] = s.float()
-            return out
+                for o, st in zip(out, branch["states"].split(counts), strict=True):
+                    o["states"] = st.float()
+            return detections, out
         finally:
             self.train(was_training)
 
