@@ -3,6 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+CORE := $(VENV)/.installed-core
 
 .PHONY: install train test lint bench gpu-check clean
 
@@ -10,15 +11,22 @@ $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --upgrade pip wheel setuptools
 
-$(STAMP): pyproject.toml | $(BIN)/python
+# What training needs (`make train`): the package and the human body model it exports from. The body
+# asset itself is exported on first use (a VHI config, about 90 s once), so the default trains sooner.
+$(CORE): pyproject.toml | $(BIN)/python
 	$(BIN)/pip install torch==2.14.1 torchvision==0.29.1
+	$(BIN)/pip install -e '.[human]'
+	touch $(CORE)
+
+# Everything (`make install`, `make test`, `make lint`): the test, lint and export extras and the body asset.
+$(STAMP): $(CORE)
 	$(BIN)/pip install -e '.[test,human,dev,export]'
 	$(BIN)/python -m augment.human.asset build
 	touch $(STAMP)
 
 install: $(STAMP)
 
-train: install
+train: $(CORE)
 	$(BIN)/vusnet-train $(ARGS)
 
 test: install
