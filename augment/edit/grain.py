@@ -117,10 +117,9 @@ def add_grain(layer: np.ndarray, region: np.ndarray, grain: Grain, rng: np.rando
         grain: the source image's noise (:func:`estimate_grain`).
         rng: the edit's random stream.
 
-    The region's own noise is measured like the image's (residual MAD over its pixels at least two pixels
-    from its border) and only the missing variance is added: std ``sqrt(max(target^2 - own^2, 0))`` per
-    channel, ``target`` the image's level at the region's median gray level. One normal draw per pixel
-    serves all three channels.
+    The region's own noise is measured like the image's (:func:`region_noise`) and only the missing
+    variance is added: std ``sqrt(max(target^2 - own^2, 0))`` per channel, ``target`` the image's level at
+    the region's median gray level. One normal draw per pixel serves all three channels.
     """
     rows, cols = np.nonzero(region)
     n = rows.size
@@ -131,17 +130,27 @@ def add_grain(layer: np.ndarray, region: np.ndarray, grain: Grain, rng: np.rando
     target = grain.at(level)
     if not np.any(target > 0):
         return
-    # the region's own noise, within its box (and the filter's reach around it)
-    y0, x0 = max(int(rows.min()) - _MARGIN, 0), max(int(cols.min()) - _MARGIN, 0)
-    y1, x1 = int(rows.max()) + _MARGIN + 1, int(cols.max()) + _MARGIN + 1
-    box = region[y0:y1, x0:x1]
-    own = np.zeros(3, dtype=np.float32)
-    inner = cv2.erode(box.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
-    if inner.sum() >= 30:
-        res = np.abs(_residual(layer[y0:y1, x0:x1]))[inner]
-        own = _MAD * np.median(res, axis=0) / _RESIDUAL_GAIN
-    add = np.sqrt(np.maximum(target.astype(np.float64) ** 2 - own.astype(np.float64) ** 2, 0.0))
+    measured = region_noise(layer, region)
+    own = np.zeros(3) if measured is None else measured.astype(np.float64)
+    add = np.sqrt(np.maximum(target.astype(np.float64) ** 2 - own**2, 0.0))
     if not np.any(add > 0):
         return
     z = rng.standard_normal(n)
     layer[rows, cols] = vals + (z[:, None] * add[None, :]).astype(np.float32)
+
+
+def region_noise(x: np.ndarray, region: np.ndarray) -> np.ndarray | None:
+    """Noise std of ``x`` ((h, w) or (h, w, c), any dtype) over ``region``'s pixels at least two pixels
+    from its border, as :func:`estimate_grain` measures it (residual MAD over the gain): a scalar array,
+    or one per channel; None when fewer than 30 such pixels are left."""
+    rows, cols = np.nonzero(region)
+    if rows.size == 0:
+        return None
+    # within the region's box and the filter's reach around it
+    y0, x0 = max(int(rows.min()) - _MARGIN, 0), max(int(cols.min()) - _MARGIN, 0)
+    y1, x1 = int(rows.max()) + _MARGIN + 1, int(cols.max()) + _MARGIN + 1
+    inner = cv2.erode(region[y0:y1, x0:x1].astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    if inner.sum() < 30:
+        return None
+    res = np.abs(_residual(x[y0:y1, x0:x1].astype(np.float32)))[inner]
+    return _MAD * np.median(res, axis=0) / _RESIDUAL_GAIN

@@ -228,15 +228,12 @@ def _psnr(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:
 
 
 def _noise_level(image: np.ndarray, mask: np.ndarray) -> float:
-    """Noise std (sRGB levels) of ``image``'s gray level over ``mask`` two pixels in from its border: the
-    residual's MAD as ``augment.edit.grain`` measures it (NaN with fewer than 30 such pixels)."""
-    from augment.edit.grain import _MAD, _RESIDUAL_GAIN, _residual
+    """Noise std (sRGB levels) of ``image``'s gray level over ``mask`` two pixels in from its border
+    (``augment.edit.grain.region_noise``; NaN with fewer than 30 such pixels)."""
+    from augment.edit.grain import region_noise
 
-    inner = cv2.erode(mask.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
-    if inner.sum() < 30:
-        return float("nan")
-    gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32)
-    return float(_MAD * np.median(np.abs(_residual(gray)[inner])) / _RESIDUAL_GAIN)
+    level = region_noise(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY), mask)
+    return float("nan") if level is None else float(level)
 
 
 def _fidelity(models, pose_files, size, max_pairs=24, seed=0, relight=True, grain=True) -> dict:
