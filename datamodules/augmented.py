@@ -209,7 +209,8 @@ class ApolloSceneSource:
 class AugmentedDataset(torch.utils.data.Dataset):
     """Edited samples of a source, deterministic in ``(seed, epoch, index)``.
 
-    Items are indexed by ``(epoch, index)`` tuples (see :class:`EpochIndexSampler`) or plain ints (epoch 0).
+    Items are indexed by ``(epoch, index)`` tuples (see :class:`EpochIndexSampler`) or plain ints (the draw
+    of epoch ``int_epoch``, 0 unless set: ``vusnet-eval split=train_edits`` evaluates a draw no fit reaches).
     A sample whose source files are broken is skipped: the next index is tried, the reason counted in
     ``skipped`` and logged with the file; training never stops on one bad sample.
 
@@ -243,6 +244,8 @@ class AugmentedDataset(torch.utils.data.Dataset):
         self.edit_stats: Counter[str] = Counter()
         #: Targets with packed masks (``to_tensors(packed=True)``): set by the DataModule for a fit's workers.
         self.packed = False
+        #: The epoch whose draw a plain int index gets.
+        self.int_epoch = 0
 
     def __len__(self) -> int:
         return len(self.source)
@@ -324,7 +327,7 @@ class AugmentedDataset(torch.utils.data.Dataset):
         the way (``skipped/<reason>``) and the sampler's edit counts (``edit/<reason>``), which the
         LightningModule sums into per-epoch metrics (DataLoader workers hold their own copies of the
         dataset, so counters kept here would never reach the training process)."""
-        epoch, index = key if isinstance(key, tuple) else (0, key)
+        epoch, index = key if isinstance(key, tuple) else (self.int_epoch, key)
         n = len(self)
         skipped: Counter[str] = Counter()
         for attempt in range(self.max_retries + 1):

@@ -124,3 +124,16 @@ def test_overfitting_repeats_the_same_samples_every_epoch(cache):
     resumed = dm.train_dataloader()
     resumed.load_state_dict(state)
     assert _same(list(resumed), epochs[0][1:])
+
+
+def test_a_plain_index_reads_the_draw_of_int_epoch(cache):
+    """vusnet-eval split=train_edits reads the training set by plain indices with ``int_epoch`` set: sample i
+    is then the one the sampler's (int_epoch, i) key gives, with that epoch's edits."""
+    ds = _datamodule(cache).dataset("train")
+    assert ds.int_epoch == 0
+    i = next(i for i in range(len(ds)) if (ds[(5, i)][1]["labels"] == 2).any())  # an image with an edit
+    assert torch.equal(ds[i][0], ds[(0, i)][0])
+    ds.int_epoch = 5
+    image, target = ds[i]
+    assert torch.equal(image, ds[(5, i)][0]) and torch.equal(target["labels"], ds[(5, i)][1]["labels"])
+    assert not torch.equal(image, ds[(0, i)][0])

@@ -145,3 +145,26 @@ def test_predict_writes_overlays_and_json(checkpoint, tmp_path):
             assert inst["category"] in ("car", "car_uncommon") and len(inst["box_xyxy"]) == 4
             assert set(inst["states"]) and "counts" in inst["mask"]
     assert "wrote 2 overlays" in proc.stdout
+
+
+def test_eval_on_the_training_edits_names_its_metrics_apart(checkpoint, tmp_path):
+    """split=train_edits evaluates the training images with an edit draw of its own; its metrics are
+    train_edits/*, so that nothing computed on training images reads as a test or validation figure."""
+    run_dir = tmp_path / "edits"
+    edits = ["augment.edit.p_edit=1.0", "augment.edit.min_area=100", "augment.edit.min_part_pixels=5"]  # tiny cars
+    args = [f"ckpt_path={checkpoint}", *WORLD, *edits, "split=train_edits", "edit_epoch=7", f"hydra.run.dir={run_dir}"]
+    proc = _run("vusnet.cli.eval", args, tmp_path)
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert metrics and all(k.startswith("train_edits/") for k in metrics), sorted(metrics)[:5]
+    assert "train_edits/gtbox_part_iou" in metrics and "train_edits/part_map" in metrics
+    assert "test/" not in proc.stdout
+    env = {**os.environ, "VUSNET_OUTPUTS": str(tmp_path)}
+    unedited = subprocess.run(
+        [sys.executable, "-m", "vusnet.cli.eval", *[a for a in args[:-1] if a not in edits], "augment=none"]
+        + [f"hydra.run.dir={tmp_path / 'none'}"],
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+    )
+    assert unedited.returncode != 0 and "not edited (augment=none)" in unedited.stdout + unedited.stderr

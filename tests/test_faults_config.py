@@ -48,7 +48,9 @@ def test_default_configs_pass():
     check_train_config(_compose("train", ["experiment=smoke"]))
     check_config(_compose("eval", ["ckpt_path=x.ckpt"]), EVAL_CHECKS)
     check_config(_compose("predict", ["ckpt_path=x.ckpt", "input=a"]), PREDICT_CHECKS)
-    with pytest.raises(ConfigError, match="config key 'split': expected one of 'val', 'test', got 'train'"):
+    # the training set is no evaluation split; its edits drawn anew are (split=train_edits)
+    refused = "config key 'split': expected one of 'val', 'test', 'train_edits', got 'train'"
+    with pytest.raises(ConfigError, match=refused):
         check_config(_compose("eval", ["ckpt_path=x.ckpt", "split=train"]), EVAL_CHECKS)
     with pytest.raises(ConfigError, match="config key 'score_thresh'"):
         check_config(_compose("predict", ["ckpt_path=x", "input=a", "score_thresh=1.5"]), PREDICT_CHECKS)

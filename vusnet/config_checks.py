@@ -121,7 +121,7 @@ TRAIN_CHECKS: list[Check] = [
     *_world("data.world."),
     *_world("data.val_world."),
 ]
-EVAL_CHECKS: list[Check] = [("split", one_of("val", "test")), *TRAIN_CHECKS]
+EVAL_CHECKS: list[Check] = [("split", one_of("val", "test", "train_edits")), *TRAIN_CHECKS]
 SYNTH_CHECKS: list[Check] = [("seed", lambda v: None if _int(v) else "an integer"), *_world("")]
 PREDICT_CHECKS: list[Check] = [("score_thresh", probability), ("image_size", optional_size_pair)]
 

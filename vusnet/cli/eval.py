@@ -1,4 +1,4 @@
-"""``vusnet-eval ckpt_path=... [data=...] [split=test|val]``: evaluate a checkpoint.
+"""``vusnet-eval ckpt_path=... [data=...] [split=test|val|train_edits]``: evaluate a checkpoint.
 
 Prints the metrics as a table and writes ``metrics.json`` (flat keys such as ``test/bbox_map``,
 ``test/segm_map``, ``test/part_map``, ``test/state_match``, ``test/bbox_max_iou``, ``test/segm_max_iou``)
@@ -111,9 +111,30 @@ def _composed_choice() -> str:
     return str(HydraConfig.get().runtime.choices.get("data")) if HydraConfig.initialized() else "(as composed)"
 
 
+def _train_edits(cfg: DictConfig, model, datamodule, trainer) -> dict[str, float]:
+    """The test metrics on the training images as the training edits them, in the draw of epoch
+    ``cfg.edit_epoch``, renamed ``train_edits/*``: they say whether the heads learnt from the edits, not how
+    well they do on unseen images."""
+    from datamodules.augmented import AugmentedDataset
+
+    train = datamodule.dataset("train")
+    if not isinstance(train, AugmentedDataset):
+        raise SystemExit(
+            f"split=train_edits: the data config's train split is a {type(train).__name__}, not edited on the "
+            "fly (datamodules.augmented.AugmentedDataset)"
+        )
+    if train.edit is None:
+        raise SystemExit("split=train_edits: the data config's training images are not edited (augment=none)")
+    train.int_epoch = int(cfg.edit_epoch)
+    datamodule.datasets["test"] = train
+    trainer.test(model, datamodule=datamodule, verbose=False)  # its table would name them test/*
+    return {f"train_edits/{k.split('/', 1)[1]}": v for k, v in model.test_metrics.items()}
+
+
 def evaluate(cfg: DictConfig, overrides: list[str] | None = None) -> dict[str, float]:
-    """Test (or validate, ``split=val``) ``cfg.ckpt_path``; ``overrides``: the command line (default: this
-    Hydra job's), which decides the data config (:func:`select_data`)."""
+    """Test (or validate, ``split=val``; or the training images' edits, ``split=train_edits``)
+    ``cfg.ckpt_path``; ``overrides``: the command line (default: this Hydra job's), which decides the data
+    config (:func:`select_data`)."""
     import lightning as L
     from hydra.utils import instantiate
 
@@ -132,6 +153,8 @@ def evaluate(cfg: DictConfig, overrides: list[str] | None = None) -> dict[str, f
     if cfg.split == "val":
         trainer.validate(model, datamodule=datamodule)
         metrics = model.val_metrics
+    elif cfg.split == "train_edits":
+        metrics = _train_edits(cfg, model, datamodule, trainer)
     else:
         trainer.test(model, datamodule=datamodule)
         metrics = model.test_metrics
