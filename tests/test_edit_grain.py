@@ -71,14 +71,17 @@ def test_add_grain_tops_up_only_the_missing_noise():
 
 
 def test_edited_pixels_carry_the_source_noise():
-    # rear-left view: the opened door shows its reverse side, and the body opening is revealed
-    clean = make_scene([pose_front_left(heading=0.3, z=8.0)])
+    # rear-left views: the opened doors show their reverse side, and the body openings are revealed; the
+    # farther car is edited first, so the nearer car's draws come after its grain
+    clean = make_scene([pose_front_left(heading=0.3, z=8.0), pose_front_left(heading=0.3, z=16.0, x=3.5)])
     rng = np.random.default_rng(2)
     noisy_image = np.clip(clean.image + 3.0 * rng.standard_normal(clean.image.shape[:2] + (1,)), 0, 255)
     scene = replace(clean, image=np.round(noisy_image).astype(np.uint8))
-    edit = [CarEdit(0, (PartMotion("door_fl", np.deg2rad(55.0)),))]
-    on = edit_scene(scene, np.random.default_rng(0), EditConfig(), edits=edit, record_regions=True)
-    off = edit_scene(scene, np.random.default_rng(0), EditConfig(grain=False), edits=edit, record_regions=True)
+    edit = [CarEdit(i, (PartMotion("door_fl", np.deg2rad(55.0)),)) for i in (0, 1)]
+    # a random dark interior: the edit's own draws must not change with grain on or off
+    dark = EditConfig(interior="dark")
+    on = edit_scene(scene, np.random.default_rng(0), dark, edits=edit, record_regions=True)
+    off = edit_scene(scene, np.random.default_rng(0), replace(dark, grain=False), edits=edit, record_regions=True)
     for name in ("reverse_side", "opening"):
         region = on.regions[name]
         assert region.sum() > 100, name
@@ -87,12 +90,16 @@ def test_edited_pixels_carry_the_source_noise():
         # grain adds is the whole of the source's noise
         added = on.image[region].astype(float) - off.image[region].astype(float)
         assert float(np.std(added)) == pytest.approx(3.0, rel=0.25), name
+        # the same interior levels and shades, with noise around them
+        assert abs(float(np.median(added))) <= 1.0 and float(np.mean(np.abs(added) > 12)) < 0.01, name
     assert _noise_mad(off.image, off.regions["reverse_side"]) < 0.5
     assert _noise_mad(on.image, on.regions["reverse_side"]) == pytest.approx(3.0, rel=0.25)
     # the rest of the image is the same, and the labels too
     written = on.regions["reverse_side"] | on.regions["opening"] | on.regions["outer_side"]
     np.testing.assert_array_equal(on.image[~written], off.image[~written])
-    np.testing.assert_array_equal(on.labels[0].part_mask, off.labels[0].part_mask)
+    assert len(on.labels) == 2
+    for a, b in zip(on.labels, off.labels, strict=True):
+        np.testing.assert_array_equal(a.part_mask, b.part_mask)
     # deterministic: the same seed gives the same grain
-    again = edit_scene(scene, np.random.default_rng(0), EditConfig(), edits=edit)
+    again = edit_scene(scene, np.random.default_rng(0), dark, edits=edit)
     np.testing.assert_array_equal(again.image, on.image)
