@@ -219,15 +219,14 @@ def apply_car_edit(
     timings: dict,
     pool: RasterPool | None = None,
     regions: dict[str, np.ndarray] | None = None,
-    grain: Grain | None = None,
-    grain_rng: np.random.Generator | None = None,
+    grain: tuple[Grain, np.random.Generator] | None = None,
 ) -> dict | None:
     """Apply one car's edit in place (image and scene state). Returns the label info for
     :func:`~augment.edit.labels.build_labels` or None when nothing of the car could be edited.
     ``regions``: (H, W) bool masks per :data:`REGIONS` name, updated with the pixels written.
-    ``grain``: the source image's noise, topped up in the outer side, reverse side and opening
-    (``augment.edit.grain``; None: the synthesised pixels stay as smooth as they come), drawn from
-    ``grain_rng`` (default ``rng``)."""
+    ``grain``: the source image's noise and the generator of its draws, topped up in the outer side,
+    reverse side and opening (``augment.edit.grain``; None: the synthesised pixels stay as smooth as they
+    come)."""
     H, W = scene.size
     i = edit.car_index
     car = scene.cars[i]
@@ -295,7 +294,7 @@ def apply_car_edit(
                     layer[ir, ic] = fill_interior(ir.size, config.interior, rng, gray=config.gray)
             if grain is not None:
                 for written in (front, reverse, interior):
-                    add_grain(layer, written, grain, rng if grain_rng is None else grain_rng)
+                    add_grain(layer, written, *grain)
             layer_mask = cov | uncovered
             layer_depth = np.where(cov, r.depth, state.depth[sl]).astype(np.float32)
             layer_face = np.where(cov, r.face_id, -1).astype(np.int32)
@@ -385,12 +384,11 @@ def edit_scene(
         t = time.perf_counter()
         env = estimate_env_map(scene.image)
         _tick(timings, "invisible", t)
-    grain, grain_rng = None, None
+    grain = None
     if config.grain and any(e.motions for e in edits):
         t = time.perf_counter()
-        grain = estimate_grain(scene.image)
         # a stream of its own: every other draw of the edit (interiors, people) is the same with grain or without
-        grain_rng = rng.spawn(1)[0]
+        grain = estimate_grain(scene.image), rng.spawn(1)[0]
         _tick(timings, "invisible", t)
     # Far to near: a nearer edited car is composited over a farther one.
     order = sorted(edits, key=lambda e: -float(pose_to_rt(scene.cars[e.car_index].pose)[1][2]))
@@ -398,7 +396,7 @@ def edit_scene(
     applied = []
     regions = {name: np.zeros(scene.size, dtype=bool) for name in REGIONS} if record_regions else None
     for e in order:
-        res = apply_car_edit(image, state, scene, e, config, rng, env, timings, pool, regions, grain, grain_rng)
+        res = apply_car_edit(image, state, scene, e, config, rng, env, timings, pool, regions, grain)
         if res is not None:
             info[e.car_index] = res
             applied.append(e)
