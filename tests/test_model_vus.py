@@ -431,13 +431,15 @@ def test_heads_on_boxes_reproduce_the_inference_outputs_of_those_boxes(state_hea
     assert bare.heads_on_boxes(images, [out[0]["boxes"], out[1]["boxes"]]) == [{}, {}]
 
 
-def test_part_and_state_heads_fit_a_fixed_batch():
+@pytest.mark.parametrize("mixed_precision", ["off", "bf16"])
+def test_part_and_state_heads_fit_a_fixed_batch(mixed_precision):
     """Trained on one fixed batch, the part channel and the state head learn its targets, and the heads
     run on the GT boxes (what the evaluator's gtbox_* metrics read) return what was learnt: the uncommon
     car's part (the left half of its box) and its state item. A head whose gradient is lost, or an
-    inference path that reads another channel than training wrote, fails here."""
+    inference path that reads another channel than training wrote, fails here; so does bfloat16 compute
+    (``mixed_precision``) that keeps the heads from learning."""
     images, targets = tiny_batch()
-    model = light_model(uncommon_rois=2).train()
+    model = light_model(uncommon_rois=2, mixed_precision=mixed_precision).train()
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=1e-3)
     for _ in range(25):  # about 20 steps reach it with this seed

@@ -13,5 +13,6 @@ model:
     person_head: true
     mask_rois_per_image: 0      # every positive, as for those figures (vus_cpu caps it at 16)
     keypoint_layers: [256, 256, 256, 256]
+    mixed_precision: "off"      # float32, as for those figures (vus_cpu computes in bfloat16 where it can)
 optimized_metric: val/segm_map
 paper: null

@@ -17,6 +17,7 @@ model:
   person_head: true
   mask_rois_per_image: 0          # every positive, as the VHI figures of the README were measured
   keypoint_layers: [256, 256, 256, 256]   # torchvision's keypoint R-CNN: eight of 512
+  mixed_precision: "off"          # float32, as the VHI figures of the README were measured
 pairs_from: detected            # gt | detected: boxes of the training pairs (evaluation reports both)
 freeze_detector: false
 vhi:

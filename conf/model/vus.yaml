@@ -32,6 +32,9 @@ model:
   state_pos_weight: 1.0
   min_size: 800
   max_size: 1333
+  # off | bf16 | auto: the backbone, the RPN's conv and the RoI heads in bfloat16 (auto: where the device
+  # computes it natively), anchors, boxes and losses in float32 (vusnet.models.precision).
+  mixed_precision: "off"
   box_score_thresh: 0.05
   box_detections_per_img: 100
   # Local files only (nothing is downloaded): a torchvision detection state dict or a Lightning

@@ -52,6 +52,8 @@ def run_export(cfg: DictConfig) -> Path:
         except ImportError:
             raise SystemExit("format=onnx needs the onnx package: pip install 'vusnet[export]'") from None
     model = load_module(VUSLitModule, Path(cfg.ckpt_path), map_location="cpu").model.eval()
+    if hasattr(model, "set_mixed_precision"):
+        model.set_mixed_precision("off")  # the exported graphs compute in float32, whatever the fit used
     image = example_image(cfg.image, cfg.image_size, model, int(cfg.seed))
     out = Path(cfg.out) if cfg.out else Path(cfg.paths.output_root) / "export" / f"model{SUFFIX[fmt]}"
     path, names = export(model, image, out, fmt, opset=int(cfg.opset))
