@@ -16,8 +16,8 @@ model:
   # mask branch the largest cost of a step: 16 per image, every car keeping one, is 1.28x faster per step
   # of a trained network and ~1.2x per run, its test mAP no lower over two seeds (README, "runs").
   mask_rois_per_image: 16
-  # bfloat16 convolutions where the CPU has AVX512-BF16 or AMX, float32 elsewhere: 1.7x faster per step
-  # of this model on the reference machine (README, "Benchmarks").
+  # bfloat16 convolutions where the CPU has AVX512-BF16 or AMX, float32 elsewhere: 1.6x faster per
+  # training step of this model on the reference machine (README, "bfloat16 on the CPU").
   mixed_precision: auto
   # COCO mAP ranks every detection: keep low-scoring ones (up to box_detections_per_img per image).
   box_score_thresh: 0.001

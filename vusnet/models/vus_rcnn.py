@@ -88,7 +88,7 @@ class VUSMaskRCNN(GeneralizedRCNN):
         num_keypoints: keypoints per person (COCO: 17).
         mixed_precision: ``off`` | ``bf16`` | ``auto``: compute the backbone, the RPN's conv and the RoI
             heads in bfloat16 (``auto``: where the device does so natively), boxes and losses in float32
-            (:mod:`vusnet.models.precision`). 1.7x faster per training step of ``model=vus_cpu`` on a
+            (:mod:`vusnet.models.precision`). 1.6x faster per training step of ``model=vus_cpu`` on a
             CPU with AVX512-BF16.
         min_size, max_size: resize of the shorter/longer image side in pixels (torchvision's 800/1333
             defaults double the CPU cost of 512 px images, so configs set them explicitly).
