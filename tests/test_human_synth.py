@@ -141,6 +141,23 @@ def test_keypoints_project_onto_rendered_body(samples):
     assert checked >= 17  # at least one fully visible person
 
 
+def test_keypoints_behind_the_carried_case_are_occluded():
+    from augment.human.render import hide_behind_object
+
+    K = np.array([[100.0, 0, 32], [0, 100.0, 24], [0, 0, 1]])
+    cam = np.array([[0.0, 0.0, 5.0], [0.5, 0.0, 5.0], [0.0, 0.1, 5.0]])  # pixels (32, 24), (42, 24), (32, 26)
+    labels = np.array([[32.0, 24.0, 2.0], [42.0, 24.0, 2.0], [32.0, 26.0, 1.0]])
+    case = np.zeros((48, 64), bool)
+    case[20:30, 28:36] = True  # covers the first and the third keypoint
+    depth = np.full((48, 64), np.inf, np.float32)
+    depth[case] = 4.8  # nearer than the keypoints (z = 5)
+    out = hide_behind_object(labels, cam, K, case, depth)
+    assert out[:, 2].tolist() == [1.0, 2.0, 1.0] and np.array_equal(out[:, :2], labels[:, :2])
+    depth[case] = 5.2  # the case behind the person: the keypoint stays visible
+    assert hide_behind_object(labels, cam, K, case, depth)[:, 2].tolist() == [2.0, 2.0, 1.0]
+    assert labels[0, 2] == 2.0  # the input is left as it was
+
+
 def test_occluded_keypoints_are_behind_the_car(samples):
     for s in samples:
         r = s["res"]
@@ -369,6 +386,25 @@ def test_edit_adds_people_with_labels(vhi_dataset):
     # Detection targets keep cars only (persons are labels for data and previews).
     _, target = vhi_dataset[(0, 0)]
     assert set(target["labels"].tolist()) <= {1, 2}
+
+
+@pytest.mark.parametrize("seed", [8, 22])
+def test_a_knee_behind_the_carried_case_is_not_visible(vhi_dataset, seed):
+    # With these seeds a person carrying a case holds it in front of a knee: that knee's keypoint lies 3 px
+    # outside the person's visible mask and was labelled visible (v = 2) before the case was tested.
+    from augment.vocab import CATEGORY_PERSON
+    from datamodules.augmented import AugmentedDataset
+
+    sample = AugmentedDataset(vhi_dataset.source, edit=_vhi_config(), seed=seed).sample(0, 0)
+    persons = [x for x in sample.instances if x.category_id == CATEGORY_PERSON]
+    assert persons
+    occluded = 0
+    for p in persons:
+        near = ndimage.binary_dilation(p.mask, iterations=1)
+        for x, y, v in p.keypoints:
+            assert v != 2 or near[int(round(y)), int(round(x))]
+            occluded += int(v == 1 and not near[int(round(y)), int(round(x))])
+    assert occluded >= 1  # the knee is still labelled, as occluded
 
 
 def test_edit_with_people_is_deterministic(vhi_dataset):

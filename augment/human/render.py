@@ -9,7 +9,7 @@
 * A soft contact shadow darkens the ground under the person: body points are splatted onto the ground
   plane with weight ``exp(-height / 0.15 m)``, blurred, and looked up for every ground pixel of the crop.
 * Labels: the visible person mask and box, COCO-17 keypoints with visibility (2 visible, 1 occluded by
-  the scene, 0 outside the image).
+  the scene or by the carried case, 0 outside the image).
 """
 
 from __future__ import annotations
@@ -242,6 +242,25 @@ def keypoint_labels(keypoints_cam: np.ndarray, K: np.ndarray, scene_depth: np.nd
         if not (0 <= c < W and 0 <= rr < H):
             continue
         out[k] = (u, v, 2.0 if scene_depth[rr, c] > z[k] else 1.0)
+    return out
+
+
+def hide_behind_object(
+    keypoints: np.ndarray, keypoints_cam: np.ndarray, K: np.ndarray, object_mask: np.ndarray, depth: np.ndarray
+) -> np.ndarray:
+    """``keypoints`` (17, 3) of :func:`keypoint_labels` with ``v = 2`` turned to ``1`` where the carried
+    object is drawn nearer than the keypoint (COCO: labelled, not visible): a knee behind the case.
+
+    :func:`keypoint_labels` tests against the scene before the person is drawn, so it cannot see the case,
+    which is drawn with the person. ``object_mask`` (H, W) bool and ``depth`` (H, W) come from
+    :func:`render_human` (the depth with the person and the case drawn in).
+    """
+    out = keypoints.copy()
+    _, z = project(keypoints_cam, K)
+    for k in np.flatnonzero(out[:, 2] == 2):
+        c, r = int(round(float(out[k, 0]))), int(round(float(out[k, 1])))
+        if object_mask[r, c] and depth[r, c] < z[k]:
+            out[k, 2] = 1.0
     return out
 
 

@@ -38,7 +38,7 @@ from augment.human.placement import (
     place_body,
     place_bystander,
 )
-from augment.human.render import keypoint_labels, mask_bbox, render_human
+from augment.human.render import hide_behind_object, keypoint_labels, mask_bbox, render_human
 from augment.human.texture import sample_texture
 from augment.parts import PartAnnotation
 from augment.shading import EnvMap
@@ -90,7 +90,8 @@ class HumanResult:
         depth: (H, W) float32 scene depth including the person (for adding more people).
         person_mask: (H, W) bool visible person pixels. object_mask: visible luggage pixels.
         bbox: COCO ``[x, y, w, h]`` of the visible person.
-        keypoints: (17, 3) COCO ``[x, y, v]`` (v: 2 visible, 1 occluded by the scene, 0 outside).
+        keypoints: (17, 3) COCO ``[x, y, v]`` (v: 2 visible, 1 occluded by the scene or the carried case,
+            0 outside).
         interaction: ``{"vehicle": annotation id, "part": part, "label": motion}`` (DESIGN.md); None for a
             bystander.
         car_mask: the car's mask minus what the person and luggage hide (None when none was given).
@@ -359,7 +360,8 @@ def _draw_placed(
     ground_point = t + R @ (placement.ground * np.asarray(car.parts.frame["up"], dtype=np.float64))
     ground_cam = (up_cam, float(up_cam @ ground_point))
     tk = time.perf_counter()
-    kp = keypoint_labels(placement.body.keypoints @ R.T + t, K, depth)  # against the scene without the person
+    kp_cam = placement.body.keypoints @ R.T + t
+    kp = keypoint_labels(kp_cam, K, depth)  # against the scene without the person
     tk = time.perf_counter() - tk
     rendered = render_human(
         image,
@@ -379,6 +381,8 @@ def _draw_placed(
     )
 
     t3 = time.perf_counter()
+    if luggage is not None:
+        kp = hide_behind_object(kp, kp_cam, K, rendered.object_mask, rendered.depth)
     new_car_mask = None
     if car_mask is not None:
         new_car_mask = car_mask & ~(rendered.person_mask | rendered.object_mask)
@@ -430,7 +434,8 @@ class PersonLabel:
             None for a bystander (:attr:`bystander`), which has no interaction record.
         mask: (H, W) bool visible person pixels; object_mask: visible luggage pixels.
         bbox: COCO ``[x, y, w, h]`` of ``mask``; area: its pixel count.
-        keypoints: (17, 3) float32 COCO ``[x, y, v]`` (2 visible, 1 hidden by a car, 0 outside the image).
+        keypoints: (17, 3) float32 COCO ``[x, y, v]`` (2 visible, 1 hidden by a car or the carried case, 0
+            outside the image).
     """
 
     car_index: int
