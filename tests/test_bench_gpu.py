@@ -38,7 +38,8 @@ def test_unknown_option_and_bad_precision_are_errors():
 
 
 @pytest.mark.slow
-def test_the_training_loop_on_the_cpu_path(tmp_path):
+@pytest.mark.parametrize("precision", ["32", "bf16-mixed"])
+def test_the_training_loop_on_the_cpu_path(tmp_path, precision):
     """The same loop as on a GPU (real on-the-fly edits, a DataLoader worker, the two-backbone network),
     tiny: ResNet18 at 160x128 on a small world."""
     from datamodules.augmented import synthetic_world
@@ -57,7 +58,7 @@ def test_the_training_loop_on_the_cpu_path(tmp_path):
             "steps=4",
             "warmup=1",
             "workers=1",
-            "precision=32",
+            f"precision={precision}",
             f"out={out}",
         ]
     )
@@ -67,3 +68,4 @@ def test_the_training_loop_on_the_cpu_path(tmp_path):
     assert 0 <= result["data_wait_fraction"] < 1
     assert result["loss_went_down"] == (result["loss_last_fifth"] < result["loss_first_fifth"])
     assert json.loads(out.read_text())["steps_run"] == 4
+    assert result["config"]["precision"] == precision

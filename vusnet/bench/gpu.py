@@ -1,7 +1,7 @@
 """``vusnet-bench gpu`` (``make gpu-check``): does on-the-fly augmentation keep a GPU busy with the paper's model?
 
 On a CUDA machine it trains the paper's network (``vusnet.models.VUSMaskRCNN``: two frozen ResNet50-FPN,
-concat fusion, every head) at 1333x1068 under bf16 autocast for ``steps`` steps, fed by a DataLoader of
+concat fusion, every head) at 1333x1068 in bfloat16 for ``steps`` steps, fed by a DataLoader of
 ``workers`` processes that edit every sample on the fly (``augment=vus``) from a 3384x2710 JPEG tree (the
 ``vusnet-bench pipeline`` world, built once with every core, or ``root=``). SGD as in the paper (lr 0.002,
 momentum 0.9, wd 1e-4, linear warm-up). The backbones are random unless ``weights=`` names a local
@@ -18,7 +18,14 @@ loop, not a measurement).
 
 Options (``key=value``): ``steps`` (300), ``warmup`` (20), ``workers`` (8), ``batch_size`` (2), ``size``
 (1333x1068), ``augment`` (vus), ``root``, ``images`` (32), ``cars`` (10), ``backbone`` (resnet50), ``weights``,
-``precision`` (bf16-mixed | 16-mixed | 32), ``time_limit_s`` (300), ``device`` (cuda), ``seed`` (0), ``out``.
+``precision`` (bf16-mixed | bf16-autocast | 16-mixed | 32), ``time_limit_s`` (300), ``device`` (cuda),
+``seed`` (0), ``out``.
+
+``bf16-mixed`` is the network's own ``mixed_precision=bf16`` (:mod:`vusnet.models.precision`): backbones,
+the RPN's conv and the RoI heads compute in bfloat16, anchors, proposals, boxes and losses in float32.
+``bf16-autocast`` puts the whole forward under ``torch.autocast`` instead, as Lightning's ``bf16-mixed``
+does: torchvision then makes the anchors in the features' dtype, so proposals and boxes are bfloat16,
+whose 8-bit mantissa puts coordinates between 1024 and 2048 pixels on an 8-pixel grid.
 """
 
 from __future__ import annotations
@@ -49,7 +56,13 @@ DEFAULTS = {
     "seed": 0,
     "out": "",
 }
-_AUTOCAST = {"bf16-mixed": "bfloat16", "16-mixed": "float16", "32": None}
+#: precision -> (dtype of a whole-forward autocast, the network's ``mixed_precision``)
+_PRECISIONS = {
+    "bf16-mixed": (None, "bf16"),
+    "bf16-autocast": ("bfloat16", "off"),
+    "16-mixed": ("float16", "off"),
+    "32": (None, "off"),
+}
 
 
 def no_gpu_reason(device: str) -> str | None:
@@ -130,8 +143,9 @@ def run(
     reason = no_gpu_reason(device)
     if reason is not None:
         return {"gpu": False, "reason": reason}
-    if precision not in _AUTOCAST:
-        raise SystemExit(f"precision: expected one of {sorted(_AUTOCAST)}, got {precision!r}")
+    if precision not in _PRECISIONS:
+        raise SystemExit(f"precision: expected one of {sorted(_PRECISIONS)}, got {precision!r}")
+    dtype, mixed_precision = _PRECISIONS[precision]
     from vusnet.bench.pipeline import bench_world, make_dataset
     from vusnet.models import VUSMaskRCNN
 
@@ -152,13 +166,13 @@ def run(
             min_size=height,
             max_size=width,
             weights=weights or None,
+            mixed_precision=mixed_precision,
         ).to(dev)
     model.train()
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.SGD(params, lr=0.002, momentum=0.9, weight_decay=1e-4)
     warm_iters = max(1, min(1000, steps // 3))
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: min(1.0, 0.001 + (1 - 0.001) * i / warm_iters))
-    dtype = _AUTOCAST[precision]
     scaler = torch.amp.GradScaler(dev.type, enabled=precision == "16-mixed")
     cuda = dev.type == "cuda"
     if cuda:
