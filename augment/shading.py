@@ -41,6 +41,11 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+#: Luminance of linear RGB (Rec. 709 primaries): for radiance, e.g. the brightest direction of a map.
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
+#: Luma of gamma-encoded sRGB values (Rec. 601 weights, OpenCV's gray): for pixel levels as stored.
+LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
+
 # Ramamoorthi & Hanrahan (2001), eq. 13 constants.
 _C1, _C2, _C3, _C4, _C5 = 0.429043, 0.511664, 0.743125, 0.886227, 0.247708
 
@@ -152,7 +157,7 @@ class EnvMap:
         img = np.asarray(image)
         lin = srgb_to_linear(img) if img.dtype == np.uint8 else img.astype(np.float32)
         if sun_direction is None:
-            lum = lin @ np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
+            lum = lin @ LUMINANCE
             r, c = np.unravel_index(int(np.argmax(lum)), lum.shape)
             sun_direction = latlong_directions(*lum.shape)[r, c]
         if sun_irradiance is None:

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from augment.shading import LUMA
+
 #: Brightness bins (of the blurred gray level, 0-255) the noise level is measured in.
 BINS = 8
 #: A bin needs this many flat pixels to be measured; others take the nearest measured bin's level.
@@ -126,7 +128,7 @@ def add_grain(layer: np.ndarray, region: np.ndarray, grain: Grain, rng: np.rando
     if n == 0:
         return
     vals = layer[rows, cols]
-    level = float(np.median(vals @ np.array([0.299, 0.587, 0.114], np.float32)))
+    level = float(np.median(vals @ LUMA))
     target = grain.at(level)
     if not np.any(target > 0):
         return

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from augment.shading import EnvMap, latlong_directions, linear_to_srgb, shade, srgb_to_linear
+from augment.shading import LUMINANCE, EnvMap, latlong_directions, linear_to_srgb, shade, srgb_to_linear
 
 INTERIOR_MODES = ("gray", "dark", "patch")
 ENVMAP_MODES = ("image", "none")
@@ -55,7 +55,7 @@ def estimate_env_map(image: np.ndarray, band: float = 0.35) -> EnvMap:
 
     lin = srgb_to_linear(np.concatenate([wrap(top), wrap(bottom)], axis=0))
     upper = lin[: ENV_H // 2]
-    lum = upper @ np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
+    lum = upper @ LUMINANCE
     r, c = np.unravel_index(int(np.argmax(lum)), lum.shape)
     sun_dir = latlong_directions(ENV_H, 2 * ENV_H)[r, c]
     return EnvMap(lin, sun_dir, 1.5 * upper.reshape(-1, 3).mean(0))

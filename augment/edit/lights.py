@@ -17,6 +17,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from augment.shading import LUMA
 from augment.vocab import LIGHT_STATE_PARTS
 
 LIGHT_EVENTS: dict[str, tuple[str, ...]] = {
@@ -76,7 +77,7 @@ def light_lamp(
     c = colour.astype(np.float32) / 255.0
     # Core: lamp colour modulated by the source luminance (keeps reflector texture), brightened to a hot
     # centre by a blurred copy of the lamp mask.
-    lum = (win @ np.array([0.299, 0.587, 0.114], np.float32))[..., None]
+    lum = (win @ LUMA)[..., None]
     core_w = cv2.GaussianBlur(lamp, (0, 0), sigmaX=max(0.8, radius / 4))[..., None]
     hot = np.clip(c * (0.65 + 0.6 * lum) + 0.35 * core_w * (1.0 - c), 0.0, 1.0)
     a = (0.9 * strength) * lamp[..., None]

@@ -54,6 +54,7 @@ import cv2
 import numpy as np
 
 from augment.edit import REGIONS
+from augment.shading import LUMA
 from datamodules.shaded_scenes import build_scene, load_real, render_shaded
 from vusnet.bench.common import median, parse_kv, print_table, write_json
 from vusnet.paths import PROJECT_ROOT, SHARED_DIR, cache_dir
@@ -95,8 +96,8 @@ def _psnr_ssim(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> tuple[float, f
     b = b.astype(np.float64)
     mse = float(((a[mask] - b[mask]) ** 2).mean())
     psnr = 10 * np.log10(255.0**2 / max(mse, 1e-10))
-    ya = a @ np.array([0.299, 0.587, 0.114])
-    yb = b @ np.array([0.299, 0.587, 0.114])
+    ya = a @ LUMA.astype(np.float64)
+    yb = b @ LUMA.astype(np.float64)
 
     def blur(x):
         return cv2.GaussianBlur(x, (7, 7), 1.5)
