@@ -35,6 +35,10 @@ def _compose(name: str, overrides: list[str]):
         ("data.world.num_images=-1", "config key 'data.world.num_images': expected an integer >= 0, got -1"),
         ("data.batch_size=0", "config key 'data.batch_size': expected an integer >= 1, got 0"),
         ("trainer.max_epochs=0", "config key 'trainer.max_epochs'"),
+        (
+            "model.model.mixed_precision=fp16",
+            "config key 'model.model.mixed_precision': expected one of 'off', 'bf16', 'auto', got 'fp16'",
+        ),
     ],
 )
 def test_train_config_out_of_range_names_the_key(override, message):

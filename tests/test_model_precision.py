@@ -32,6 +32,14 @@ def test_hooked_module_computes_in_bf16_and_returns_float32():
     assert set(conv.state_dict()) == set(plain.state_dict())
 
 
+def test_the_config_check_knows_the_same_modes():
+    from vusnet.config_checks import TRAIN_CHECKS
+    from vusnet.models.precision import MIXED_PRECISION_MODES
+
+    check = dict(TRAIN_CHECKS)["model.model.mixed_precision"]
+    assert all(check(m) is None for m in MIXED_PRECISION_MODES) and check("fp16") is not None
+
+
 def test_off_installs_nothing_and_a_bad_mode_names_the_option():
     conv = nn.Conv2d(3, 8, 3)
     compute_in_bf16_([conv], "off")

@@ -117,6 +117,8 @@ TRAIN_CHECKS: list[Check] = [
     ("data.num_workers", non_negative_int),
     ("trainer.max_epochs", steps_or_unlimited),
     ("trainer.max_steps", steps_or_unlimited),
+    # vusnet.models.precision.MIXED_PRECISION_MODES (not imported: this module stays free of torch)
+    ("model.model.mixed_precision", one_of("off", "bf16", "auto")),
     *_EDIT,
     *_world("data.world."),
     *_world("data.val_world."),
