@@ -3,11 +3,11 @@
 Lightning's ``precision=bf16-mixed`` autocasts the whole forward. In torchvision's Mask R-CNN that
 includes the geometry: the anchors are made in the features' dtype, so anchors, proposals and boxes come
 out in bfloat16, whose 8-bit mantissa puts a 424-pixel image's coordinates on a 2-pixel grid; trained
-from random weights that way on the CPU, the VUS network's loss went to NaN within 70 steps. :func:`compute_in_bf16_`
-instead runs chosen submodules (the backbone, the RPN's conv, the box and mask heads) under autocast and
-hands their outputs on as float32, so anchors, proposals, boxes, RoIAlign's coordinates and every loss
-stay in float32 while the convolutions and fully connected layers, most of a step's arithmetic, run in
-bfloat16.
+from random weights that way on the CPU, the VUS network's loss went to NaN within 70 steps.
+:func:`compute_in_bf16_` instead runs chosen submodules (the backbone, the RPN's conv, the box and mask
+heads) under autocast and hands their outputs on as float32, so anchors, proposals, boxes, RoIAlign's
+coordinates and every loss stay in float32 while the convolutions and fully connected layers, most of a
+step's arithmetic, run in bfloat16.
 
 It is installed with forward hooks: the modules and their state-dict keys are unchanged, so checkpoints
 load the same with it on or off.
