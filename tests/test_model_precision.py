@@ -119,3 +119,17 @@ def test_switching_it_off_gives_the_float32_network_exactly():
     assert not any(m._forward_pre_hooks or m._forward_hooks for m in mixed.bf16_modules())
     torch.testing.assert_close(after, reference, rtol=0, atol=0)
     assert before.shape != reference.shape or not torch.equal(before, reference)
+
+
+def test_the_training_benchmark_compares_the_two_on_a_config_network(tmp_path):
+    import json
+    import math
+
+    from vusnet.bench.train import main
+
+    out = tmp_path / "p.json"
+    result = main(["mixed_precision=bf16", "width=128", "steps=2", "warmup=0", f"out={out}"])
+    assert result["config"]["model"] == "vus_cpu" and len(result["step_ms"]["mixed"]) == 2
+    assert result["speedup"] > 0 and json.loads(out.read_text())["speedup"] == result["speedup"]
+    last = result["last_losses"]
+    assert set(last["float32"]) == set(last["mixed"]) and all(math.isfinite(v) for v in last["mixed"].values())
