@@ -117,7 +117,7 @@ def add_grain(layer: np.ndarray, region: np.ndarray, grain: Grain, rng: np.rando
         layer: (h, w, 3) float32 colours (0-255), modified in place.
         region: (h, w) bool, the pixels one kind of synthesis wrote (one level of noise is added to all).
         grain: the source image's noise (:func:`estimate_grain`).
-        rng: the edit's random stream.
+        rng: the generator of the noise draws (``edit_scene`` gives the grain a stream of its own).
 
     The region's own noise is measured like the image's (:func:`region_noise`) and only the missing
     variance is added: std ``sqrt(max(target^2 - own^2, 0))`` per channel, ``target`` the image's level at
