@@ -133,6 +133,51 @@ def test_sigterm_to_synth_stops_workers_marks_partial_and_rerun_names_it(tmp_pat
     assert len(list((out / "images").glob("*.jpg"))) == 2
 
 
+_HALF_SENT = """
+import gc, os, struct, sys, time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing.queues import SimpleQueue
+
+from datamodules.synthetic.world import _stop_pool
+
+
+def half_send(flag):
+    # What a worker ended in the middle of sending its result leaves: a header and part of the message.
+    (results,) = [q for q in gc.get_objects() if type(q) is SimpleQueue]
+    os.write(results._writer.fileno(), struct.pack("!i", 1 << 20) + bytes(100))
+    open(flag, "w").close()
+    time.sleep(600)
+
+
+if __name__ == "__main__":
+    flag = sys.argv[1]
+    ex = ProcessPoolExecutor(max_workers=2)
+    futures = [ex.submit(half_send, flag) for _ in range(4)]
+    while not os.path.exists(flag):
+        time.sleep(0.01)
+    time.sleep(0.2)  # the pool's thread is now waiting for the rest of the message
+    manager = ex._executor_manager_thread
+    _stop_pool(ex)
+    print("manager thread ended:", not manager.is_alive(), flush=True)
+"""
+
+
+def test_stopping_the_pool_after_a_worker_died_mid_send_lets_the_process_exit(tmp_path):
+    """The pool's thread, left reading half a result, would keep the interpreter from exiting after a
+    signal (a build then hangs instead of exiting 143)."""
+    script = tmp_path / "half_sent.py"
+    script.write_text(_HALF_SENT)
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    try:
+        done = subprocess.run(
+            [sys.executable, str(script), str(tmp_path / "flag")], env=env, capture_output=True, text=True, timeout=60
+        )
+    except subprocess.TimeoutExpired as exc:
+        pytest.fail(f"the process did not exit after _stop_pool: {exc.stdout!r}")
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "manager thread ended: True" in done.stdout
+
+
 def test_synth_refuses_out_of_range_values_naming_the_key(tmp_path, capfd):
     from vusnet.cli.synth import main
 

@@ -542,14 +542,32 @@ def _prepare_out(out: Path, overwrite: bool) -> None:
 
 
 def _stop_pool(ex: ProcessPoolExecutor) -> None:
-    """Cancel what has not started and end the workers now (an interrupted build waits for none of them)."""
+    """Cancel what has not started and end the workers now (an interrupted build waits for none of them).
+
+    A worker ended while it was sending a result leaves half a message in the result pipe. The pool's
+    manager thread then waits in that read for the rest, which never comes, and the interpreter joins
+    that thread at exit: the process would hang after the signal. So once the workers are gone, the
+    parent closes its own end of the pipe's writing side. The read then meets the end of the pipe,
+    the pool counts itself broken, and its thread ends."""
     procs = list((getattr(ex, "_processes", None) or {}).values())  # no public API before Python 3.14
+    manager = getattr(ex, "_executor_manager_thread", None)  # shutdown() drops these three references
+    writer = getattr(getattr(ex, "_result_queue", None), "_writer", None)
     ex.shutdown(wait=False, cancel_futures=True)
     for proc in procs:
         if proc.is_alive():
             proc.terminate()
     for proc in procs:
         proc.join(timeout=5)
+        if proc.is_alive():  # a worker that ignores SIGTERM still holds the pipe open
+            proc.kill()
+            proc.join(timeout=5)
+    if manager is None:
+        return
+    manager.join(timeout=1)
+    if manager.is_alive() and writer is not None:
+        with contextlib.suppress(OSError):
+            writer.close()
+        manager.join(timeout=5)
 
 
 def build_world(out_dir: str | Path, progress: bool = True, overwrite: bool = False, **settings) -> Path:
