@@ -118,11 +118,17 @@ def atomic_open(
         raise ValueError(f"atomic_open: mode must be 'wb' or 'w', got {mode!r}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}{TMP_TAG}")
-    tmp = Path(tmp_name)
     if mode == "w":
         open_kw.setdefault("encoding", "utf-8")
-    fh = os.fdopen(fd, mode, **open_kw)
+    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}{TMP_TAG}")
+    tmp = Path(tmp_name)
+    try:
+        fh = os.fdopen(fd, mode, **open_kw)
+    except BaseException:  # e.g. a signal's exception here: the temporary file goes with it
+        with contextlib.suppress(OSError):  # io.open closes the fd itself on some failures
+            os.close(fd)
+        tmp.unlink(missing_ok=True)
+        raise
     counting = _CountingFile(fh)
     try:
         try:
@@ -144,6 +150,20 @@ def atomic_open(
         raise
     if fsync:
         _fsync_dir(path.parent)
+
+
+def remove_temporaries(folder: str | Path) -> int:
+    """Delete the temporary files that :func:`atomic_open` left under ``folder`` (recursively); returns how
+    many. An exception raised by a signal between ``mkstemp`` creating the file and the writer's ``try``
+    can leave one (Python runs signal handlers between any two bytecodes, including inside ``mkstemp``):
+    a command that stops on a signal and leaves its output folder behind sweeps it with this."""
+    removed = 0
+    for p in Path(folder).rglob(f".*{TMP_TAG}*"):
+        with contextlib.suppress(FileNotFoundError):
+            if p.is_file() and not p.is_symlink():
+                p.unlink()
+                removed += 1
+    return removed
 
 
 def fsync_paths(paths) -> None:
@@ -298,6 +318,7 @@ def read_image(path: str | Path, flags: int = cv2.IMREAD_COLOR, rgb: bool = True
 
 __all__ = [
     "TMP_TAG",
+    "remove_temporaries",
     "DiskFullError",
     "ImageReadError",
     "atomic_open",

@@ -46,6 +46,39 @@ def test_exception_inside_atomic_open_keeps_previous_content(tmp_path):
     assert [x.name for x in tmp_path.iterdir()] == ["last.ckpt"]
 
 
+def test_interrupt_between_mkstemp_and_the_write_leaves_no_temporary(tmp_path, monkeypatch):
+    p = tmp_path / "last.ckpt"
+    aio.write_bytes(p, b"old checkpoint")
+
+    def interrupted(*args, **kwargs):  # what a signal's exception right after mkstemp looks like
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(aio.os, "fdopen", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        aio.write_bytes(p, b"new checkpoint")
+    assert p.read_bytes() == b"old checkpoint"
+    assert [x.name for x in tmp_path.iterdir()] == ["last.ckpt"]
+
+
+def test_remove_temporaries_deletes_only_atomic_open_leftovers(tmp_path):
+    import tempfile
+
+    (tmp_path / "a" / "b").mkdir(parents=True)
+    keep = [tmp_path / "x.jpg", tmp_path / ".hidden", tmp_path / "a" / "b" / "y.tmp-z.json"]
+    for k in keep:
+        k.write_bytes(b"keep")
+    left = [
+        tempfile.mkstemp(dir=d, prefix=f".{n}{aio.TMP_TAG}")
+        for d, n in ((tmp_path, "x.jpg"), (tmp_path / "a" / "b", "y.json"))
+    ]
+    for fd, _ in left:
+        os.close(fd)
+    assert aio.remove_temporaries(tmp_path) == 2
+    assert all(k.read_bytes() == b"keep" for k in keep)
+    assert not any(os.path.exists(name) for _, name in left)
+    assert aio.remove_temporaries(tmp_path) == 0
+
+
 def test_disk_full_names_path_bytes_needed_and_free(tmp_path):
     with small_disk(tmp_path) as disk:
         target = disk / "status.json"

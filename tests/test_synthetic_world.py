@@ -3,6 +3,7 @@ external models, cache."""
 
 import hashlib
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -183,6 +184,33 @@ def test_same_seed_byte_identical_and_workers_do_not_matter(world, tmp_path):
     other = build_world(tmp_path / "other", progress=False, **{**TINY, "seed": 6, "num_test_images": 0})
     a = (world / "images" / "synth_000000_Camera_5.jpg").read_bytes()
     assert a != (other / "images" / "synth_000000_Camera_5.jpg").read_bytes()
+
+
+def test_an_interrupted_build_keeps_its_marker_and_leaves_no_temporary(tmp_path, monkeypatch):
+    """A signal can raise between an atomic write's mkstemp and its ``try`` (leaving the temporary file
+    behind); the build sweeps such files from the partial world it leaves marked."""
+    import tempfile
+
+    from augment.io import TMP_TAG
+    from datamodules.synthetic import world as world_mod
+
+    written, original = [], world_mod.write_bytes
+
+    def write_then_stop(path, data, fsync=True):
+        if written:
+            fd, _ = tempfile.mkstemp(dir=Path(path).parent, prefix=f".{Path(path).name}{TMP_TAG}")
+            os.close(fd)
+            raise KeyboardInterrupt
+        written.append(path)
+        return original(path, data, fsync=fsync)
+
+    monkeypatch.setattr(world_mod, "write_bytes", write_then_stop)
+    out = tmp_path / "world"
+    with pytest.raises(KeyboardInterrupt):
+        build_world(out, progress=False, **{**TINY, "num_test_images": 0})
+    assert (out / world_mod.PARTIAL_MARKER).is_file() and not (out / "world.json").exists()
+    assert len(written) == 1 and Path(written[0]).is_file()
+    assert not [p for p in out.rglob("*") if TMP_TAG in p.name]
 
 
 def test_ensure_world_caches_by_settings(tmp_path):

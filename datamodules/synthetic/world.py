@@ -18,7 +18,15 @@ import cv2
 import numpy as np
 
 from augment.camera import APOLLO_CAMERA_5, APOLLO_IMAGE_SIZE, model_to_camera, scale_intrinsics
-from augment.io import ImageReadError, atomic_open, fsync_paths, write_bytes, write_json, write_text
+from augment.io import (
+    ImageReadError,
+    atomic_open,
+    fsync_paths,
+    remove_temporaries,
+    write_bytes,
+    write_json,
+    write_text,
+)
 from augment.io import read_image as strict_read_image
 from augment.masks import bbox_from_mask
 from augment.parts import PartAnnotation, load_parts, save_parts
@@ -582,6 +590,16 @@ def build_world(out_dir: str | Path, progress: bool = True, overwrite: bool = Fa
     s = WorldSettings.from_dict(settings)
     out = Path(out_dir)
     _prepare_out(out, overwrite)
+    try:
+        _build_into(out, s, progress)
+    except BaseException:  # the marker stays; a signal can leave an atomic write's temporary file
+        remove_temporaries(out)
+        raise
+    return out
+
+
+def _build_into(out: Path, s: WorldSettings, progress: bool) -> None:
+    """The body of :func:`build_world`, into the prepared (marked) folder ``out``."""
     t0 = time.perf_counter()
     _init_worker(s)
     A: _Assets = _WORKER["assets"]
@@ -687,7 +705,6 @@ def build_world(out_dir: str | Path, progress: bool = True, overwrite: bool = Fa
         time.perf_counter() - t0,
         out,
     )
-    return out
 
 
 def ensure_world(settings: dict | None = None, cache_root: str | Path | None = None, progress: bool = True) -> Path:
