@@ -353,6 +353,8 @@ def test_gt_box_part_iou_and_state_auc_by_hand():
     states[0, 1] = 0.9  # trunk: its positive ranks first -> AUC 1
     states[1, 2] = 0.1  # door_fl: its positive ranks last -> AUC 0
     pred["gt_box_part_masks"], pred["gt_box_states"] = gt_part, torch.tensor(states, dtype=torch.float32)
+    # The box classifier's uncommon share: car 0 above the common car, car 1 below it -> AUC 1/2.
+    pred["gt_box_uncommon"] = torch.tensor([0.7, 0.2, 0.4])
     ev = VUSEvaluator(state_thresh=0.5)
     ev.update([pred], [gt])
     m = ev.compute()
@@ -363,10 +365,17 @@ def test_gt_box_part_iou_and_state_auc_by_hand():
     assert np.isnan(m["gtbox_state_auc_bonnet_lifted"])  # never set on an uncommon car
     assert m["gtbox_state_auc"] == pytest.approx(0.5)
     assert m["gtbox_state_f1"] == pytest.approx(0.5)  # trunk found (F1 1), door_fl missed (F1 0)
+    assert m["gtbox_uncommon_auc"] == pytest.approx(0.5)
+    ranked = VUSEvaluator()
+    ranked.update([{**pred, "gt_box_uncommon": torch.tensor([0.7, 0.6, 0.4])}], [gt])
+    assert ranked.compute()["gtbox_uncommon_auc"] == 1.0
     # The figures survive a merge, and a row count that does not match the targets is refused.
     a = VUSEvaluator(state_thresh=0.5)
     a.merge(ev.state_dict())
     assert a.compute()["gtbox_part_iou"] == pytest.approx(0.75)
+    assert a.compute()["gtbox_uncommon_auc"] == pytest.approx(0.5)
+    with pytest.raises(ValueError, match="gt_box_uncommon.*2 rows for 3 target instances"):
+        VUSEvaluator().update([{**pred, "gt_box_uncommon": torch.tensor([0.7, 0.2])}], [gt])
     pred["gt_box_states"] = pred["gt_box_states"][:2]
     with pytest.raises(ValueError, match="gt_box_states.*2 rows for 3 target instances"):
         VUSEvaluator().update([pred], [gt])

@@ -124,6 +124,7 @@ def test_fit_logs_losses_metrics_images_and_reloads(tmp_path):
     # The heads also ran on the GT boxes: the toy car's part is its left half, so the whole car scores 1/2.
     assert module.val_metrics["val/gtbox_part_iou_whole_car"] == pytest.approx(0.5)
     assert 0.0 <= module.val_metrics["val/gtbox_part_iou"] <= 1.0
+    assert "val/gtbox_uncommon_auc" in module.val_metrics  # the box classifier on the GT boxes
     # Frozen backbones stayed frozen through Lightning's train()/eval() switches.
     assert not module.model.backbone.main.training
 

@@ -428,7 +428,11 @@ def test_heads_on_boxes_reproduce_the_inference_outputs_of_those_boxes(state_hea
     empty = model.heads_on_boxes(images, [torch.zeros(0, 4), torch.zeros(0, 4)])
     assert model.training and empty == [{}, {}]
     bare = light_model(part_head=False, state_head="none").eval()
-    assert bare.heads_on_boxes(images, [out[0]["boxes"], out[1]["boxes"]]) == [{}, {}]
+    bare_out = bare.heads_on_boxes(images, [out[0]["boxes"], out[1]["boxes"]])
+    assert [set(o) for o in bare_out] == [{"uncommon"}, {"uncommon"}]  # only the box classifier's share
+    for o, r in zip(bare_out, out, strict=True):
+        assert o["uncommon"].shape == (len(r["boxes"]),) and o["uncommon"].dtype == torch.float32
+        assert bool(((o["uncommon"] >= 0) & (o["uncommon"] <= 1)).all())
 
 
 @pytest.mark.parametrize("mixed_precision", ["off", "bf16"])
@@ -458,3 +462,6 @@ def test_part_and_state_heads_fit_a_fixed_batch(mixed_precision):
         states = o["states"]
         assert float(states[1, 1]) > 0.5 > float(states[1].clone().index_fill_(0, torch.tensor([1]), 0).max())
         assert float(states[0, 0]) > 0.5 > float(states[0, 1:].max())  # the common car: its own item
+        # The box classifier on the GT boxes tells the uncommon car from the common one.
+        labels, share = t["labels"][:2], o["uncommon"]
+        assert float(share[labels == 2].min()) > 0.5 > float(share[labels == 1].max())

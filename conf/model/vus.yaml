@@ -59,8 +59,9 @@ evaluator:
   score_thresh: 0.5             # max-IoU and state matching only; mAP ranks every detection
   match_iou: 0.5
   state_thresh: 0.5
-# Validation and test also run the part and state heads on the ground-truth boxes (gtbox_* metrics:
-# part IoU against the whole-car reference, state AUC): whether those heads learn, whatever the detector finds.
+# Validation and test also run the part and state heads and the box classifier on the ground-truth boxes
+# (gtbox_*: part IoU against the whole-car reference, state AUC, car_uncommon-against-car AUC): whether those
+# heads learn, whatever the detector finds.
 gt_box_heads: true
 train_images: 2
 train_image_every_n_steps: 100

@@ -38,7 +38,11 @@ Metrics (the paper, Sec. "Evaluation Metric"), as flat keys:
     fraction with IoU >= 0.5. ``gtbox_state_auc_<item>``: ROC AUC of the item's probability for set
     against unset (ties count 1/2; 0.5 = no better than chance; NaN unless both occur);
     ``gtbox_state_auc``: their macro mean; ``gtbox_state_f1``: the macro F1 of the set value at
-    ``state_thresh`` (as ``state_f1``).
+    ``state_thresh`` (as ``state_f1``). ``gtbox_uncommon_auc``: over all GT cars (common and uncommon),
+    the ROC AUC of the box classifier's ``P(car_uncommon) / (P(car) + P(car_uncommon))`` on the GT box
+    (prediction key ``gt_box_uncommon`` (N,)) for car_uncommon against car: whether the detector's
+    car_uncommon class tells the two apart once a car is found (0.5: the class is a coin flip, and its
+    AP only follows the car detection).
 
 Memory stays flat over a dataset: masks are RLE-encoded in ``update`` and the per-image matching
 (max IoU, state match) is reduced to a few numbers at once.
@@ -180,7 +184,14 @@ class VUSEvaluator:
         self.state_confusion = {"tp": np.zeros(s, np.int64), "fp": np.zeros(s, np.int64), "fn": np.zeros(s, np.int64)}
         self.has_states = False
         self.has_parts = False
-        self.gtbox: dict[str, list] = {"part_iou": [], "part_iou_car": [], "states_p": [], "states_g": []}
+        self.gtbox: dict[str, list] = {
+            "part_iou": [],
+            "part_iou_car": [],
+            "states_p": [],
+            "states_g": [],
+            "uncommon_p": [],
+            "uncommon_g": [],
+        }
 
     def state_dict(self) -> dict:
         """Everything ``update`` accumulated (picklable; merge with :meth:`merge` across processes)."""
@@ -374,9 +385,12 @@ class VUSEvaluator:
 
     def _update_gt_boxes(self, pred: dict, target: dict, keep, uncommon, g_masks, hw) -> None:
         """Accumulate the ``gtbox_*`` figures of one image (see the module docstring)."""
-        for key in ("gt_box_part_masks", "gt_box_states"):
+        for key in ("gt_box_part_masks", "gt_box_states", "gt_box_uncommon"):
             if key in pred and len(pred[key]) != len(keep):
                 raise ValueError(f"prediction {key!r}: {len(pred[key])} rows for {len(keep)} target instances")
+        if "gt_box_uncommon" in pred and keep.any():
+            self.gtbox["uncommon_p"].append(_np(pred["gt_box_uncommon"]).astype(np.float64).reshape(-1)[keep])
+            self.gtbox["uncommon_g"].append(np.asarray(uncommon, bool))
         rows = np.where(uncommon)[0]
         if "gt_box_part_masks" in pred and "part_masks" in target:
             p_parts = self._masks(pred["gt_box_part_masks"], hw)[keep].astype(bool)
@@ -407,6 +421,10 @@ class VUSEvaluator:
             set_ = p >= self.state_thresh
             tp, fp, fn = (set_ & g).sum(0), (set_ & ~g).sum(0), (~set_ & g).sum(0)
             out["gtbox_state_f1"] = _nan_mean(_ratio(2 * tp, 2 * tp + fp + fn))
+        if self.gtbox["uncommon_p"]:
+            out["gtbox_uncommon_auc"] = roc_auc(
+                np.concatenate(self.gtbox["uncommon_p"]), np.concatenate(self.gtbox["uncommon_g"])
+            )
         return out
 
     # --------------------------------------------------------------------------------------- compute

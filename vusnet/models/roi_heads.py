@@ -234,6 +234,14 @@ class VUSRoIHeads(RoIHeads):
             states = self._state_logits(features, boxes, image_shapes, mask_features).sigmoid()
         return {"mask_features": mask_features, "part_masks": parts, "states": states}
 
+    def uncommon_share(self, features, boxes: list[Tensor], image_shapes, car_label: int) -> Tensor:
+        """The box classifier on given boxes: ``P(uncommon) / (P(car) + P(uncommon))``, (n,) float32, how
+        it ranks a car's two classes once the car is found (the evaluator's ``gtbox_uncommon_auc``)."""
+        logits, _ = self.box_predictor(self.box_head(self.box_roi_pool(features, boxes, image_shapes)))
+        p = logits.float().softmax(-1)
+        u, c = p[:, self.uncommon_label], p[:, car_label]
+        return u / (u + c).clamp_min(torch.finfo(p.dtype).tiny)
+
     def _forward_inference(self, features, proposals, image_shapes) -> list[dict[str, Tensor]]:
         box_features = self.box_head(self.box_roi_pool(features, proposals, image_shapes))
         class_logits, box_regression = self.box_predictor(box_features)

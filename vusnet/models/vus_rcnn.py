@@ -334,8 +334,10 @@ class VUSMaskRCNN(GeneralizedRCNN):
         the true boxes, a part head that learnt nothing scores no better than the whole car, and a state
         head that learnt nothing ranks open and closed items alike. ``images`` as for ``forward``,
         ``boxes`` per image (n_i, 4) xyxy in that image's pixels. Returns per image ``part_masks``
-        (n_i, 1, H, W) probabilities pasted into the image (absent without a part head) and ``states``
-        (n_i, S) probabilities (absent without a state head). Runs the backbone in eval mode.
+        (n_i, 1, H, W) probabilities pasted into the image (absent without a part head), ``states``
+        (n_i, S) probabilities (absent without a state head) and ``uncommon`` (n_i,), the box classifier's
+        ``P(car_uncommon) / (P(car) + P(car_uncommon))`` (absent without those two classes). Runs the
+        backbone in eval mode.
         """
         return self.detect_and_heads_on_boxes(images, boxes, detect=False)[1]
 
@@ -348,7 +350,8 @@ class VUSMaskRCNN(GeneralizedRCNN):
         Evaluation runs both on every batch, and the backbone is most of the cost of either."""
         out: list[dict[str, Tensor]] = [{} for _ in images]
         counts = [len(b) for b in boxes]
-        on_boxes = (self.part_head or self.roi_heads.state_head is not None) and sum(counts) > 0
+        two_car_classes = self.roi_heads.num_classes > max(CATEGORY_CAR, self.roi_heads.uncommon_label)
+        on_boxes = sum(counts) > 0 and (self.part_head or self.roi_heads.state_head is not None or two_car_classes)
         if not detect and not on_boxes:
             return None, out
         was_training = self.training
@@ -365,6 +368,12 @@ class VUSMaskRCNN(GeneralizedRCNN):
             if not on_boxes:
                 return detections, out
             scaled = [resize_boxes(b.float(), o, s) for b, o, s in zip(boxes, original, batch.image_sizes, strict=True)]
+            if two_car_classes:
+                share = self.roi_heads.uncommon_share(features, scaled, batch.image_sizes, CATEGORY_CAR)
+                for o, u in zip(out, share.split(counts), strict=True):
+                    o["uncommon"] = u
+            if not (self.part_head or self.roi_heads.state_head is not None):
+                return detections, out
             branch = self.roi_heads.mask_branch(features, scaled, batch.image_sizes)
             if branch["part_masks"] is not None:
                 parts = branch["part_masks"][:, None].split(counts)
