@@ -350,8 +350,9 @@ class VUSMaskRCNN(GeneralizedRCNN):
         Evaluation runs both on every batch, and the backbone is most of the cost of either."""
         out: list[dict[str, Tensor]] = [{} for _ in images]
         counts = [len(b) for b in boxes]
+        multi_task = self.part_head or self.roi_heads.state_head is not None
         two_car_classes = self.roi_heads.num_classes > max(CATEGORY_CAR, self.roi_heads.uncommon_label)
-        on_boxes = sum(counts) > 0 and (self.part_head or self.roi_heads.state_head is not None or two_car_classes)
+        on_boxes = sum(counts) > 0 and (multi_task or two_car_classes)
         if not detect and not on_boxes:
             return None, out
         was_training = self.training
@@ -372,7 +373,7 @@ class VUSMaskRCNN(GeneralizedRCNN):
                 share = self.roi_heads.uncommon_share(features, scaled, batch.image_sizes, CATEGORY_CAR)
                 for o, u in zip(out, share.split(counts), strict=True):
                     o["uncommon"] = u
-            if not (self.part_head or self.roi_heads.state_head is not None):
+            if not multi_task:
                 return detections, out
             branch = self.roi_heads.mask_branch(features, scaled, batch.image_sizes)
             if branch["part_masks"] is not None:
