@@ -96,8 +96,8 @@ def _psnr_ssim(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> tuple[float, f
     b = b.astype(np.float64)
     mse = float(((a[mask] - b[mask]) ** 2).mean())
     psnr = 10 * np.log10(255.0**2 / max(mse, 1e-10))
-    ya = a @ LUMA.astype(np.float64)
-    yb = b @ LUMA.astype(np.float64)
+    luma = LUMA.astype(np.float64)
+    ya, yb = a @ luma, b @ luma
 
     def blur(x):
         return cv2.GaussianBlur(x, (7, 7), 1.5)

@@ -77,8 +77,11 @@ class _Bf16Hooks:
 
     def before(self, module: nn.Module, args: tuple) -> None:
         tensor = _first_tensor(args)
-        enabled = tensor is not None and (self.mode == "bf16" or native_bf16(tensor.device.type))
-        if tensor is None or not enabled or not tensor.is_floating_point():
+        if (
+            tensor is None
+            or not tensor.is_floating_point()
+            or not (self.mode == "bf16" or native_bf16(tensor.device.type))
+        ):
             self.stack.append(None)
             return
         ctx = torch.autocast(device_type=tensor.device.type, dtype=torch.bfloat16)

@@ -121,6 +121,10 @@ class VUSRoIHeads(RoIHeads):
         if self.has_keypoint() and person_label is None:
             raise ValueError("VUSRoIHeads: a keypoint branch needs person_label")
 
+    def _box_outputs(self, features, boxes: list[Tensor], image_shapes) -> tuple[Tensor, Tensor]:
+        """The box branch on ``boxes``: class logits (P, K) and box regression (P, 4 K)."""
+        return self.box_predictor(self.box_head(self.box_roi_pool(features, boxes, image_shapes)))
+
     def _state_logits(self, features, rois, image_shapes, mask_features: Tensor) -> Tensor:
         if self.state_source == "mask_branch":
             return self.state_head(mask_features)
@@ -141,8 +145,7 @@ class VUSRoIHeads(RoIHeads):
 
     def _forward_train(self, features, proposals, image_shapes, targets) -> dict[str, Tensor]:
         proposals, matched_idxs, labels, regression_targets = self.select_training_samples(proposals, targets)
-        box_features = self.box_head(self.box_roi_pool(features, proposals, image_shapes))
-        class_logits, box_regression = self.box_predictor(box_features)
+        class_logits, box_regression = self._box_outputs(features, proposals, image_shapes)
         loss_classifier, loss_box_reg = fastrcnn_loss(class_logits, box_regression, labels, regression_targets)
         losses = {"loss_classifier": loss_classifier, "loss_box_reg": loss_box_reg}
 
@@ -237,14 +240,13 @@ class VUSRoIHeads(RoIHeads):
     def uncommon_share(self, features, boxes: list[Tensor], image_shapes, car_label: int) -> Tensor:
         """The box classifier on given boxes: ``P(uncommon) / (P(car) + P(uncommon))``, (n,) float32, how
         it ranks a car's two classes once the car is found (the evaluator's ``gtbox_uncommon_auc``)."""
-        logits, _ = self.box_predictor(self.box_head(self.box_roi_pool(features, boxes, image_shapes)))
+        logits, _ = self._box_outputs(features, boxes, image_shapes)
         p = logits.float().softmax(-1)
         u, c = p[:, self.uncommon_label], p[:, car_label]
         return u / (u + c).clamp_min(torch.finfo(p.dtype).tiny)
 
     def _forward_inference(self, features, proposals, image_shapes) -> list[dict[str, Tensor]]:
-        box_features = self.box_head(self.box_roi_pool(features, proposals, image_shapes))
-        class_logits, box_regression = self.box_predictor(box_features)
+        class_logits, box_regression = self._box_outputs(features, proposals, image_shapes)
         boxes, scores, labels = self.postprocess_detections(class_logits, box_regression, proposals, image_shapes)
         result = [{"boxes": b, "labels": lab, "scores": s} for b, s, lab in zip(boxes, scores, labels, strict=True)]
 
