@@ -14,7 +14,14 @@ from torchvision.ops import box_iou
 
 import vusnet.models.roi_heads as roi_heads_module
 from vusnet.models import LOSS_NAMES, VUSMaskRCNN
-from vusnet.models.heads import MAX_ROI_JITTER, balanced_subset, jittered_copies, part_mask_loss, state_loss
+from vusnet.models.heads import (
+    MAX_ROI_JITTER,
+    CropPartStateHead,
+    balanced_subset,
+    jittered_copies,
+    part_mask_loss,
+    state_loss,
+)
 from vusnet.models.toy import toy_batch
 from vusnet.models.transform import VUSTransform
 
@@ -435,23 +442,31 @@ def test_heads_on_boxes_reproduce_the_inference_outputs_of_those_boxes(state_hea
         assert bool(((o["uncommon"] >= 0) & (o["uncommon"] <= 1)).all())
 
 
-@pytest.mark.parametrize("mixed_precision", ["off", "bf16"])
-def test_part_and_state_heads_fit_a_fixed_batch(mixed_precision):
+@pytest.mark.parametrize("mixed_precision, crop_head", [("off", False), ("bf16", False), ("off", True), ("bf16", True)])
+def test_part_and_state_heads_fit_a_fixed_batch(mixed_precision, crop_head):
     """Trained on one fixed batch, the part channel and the state head learn its targets, and the heads
     run on the GT boxes (what the evaluator's gtbox_* metrics read) return what was learnt: the uncommon
     car's part (the left half of its box) and its state item. A head whose gradient is lost, or an
     inference path that reads another channel than training wrote, fails here; so does bfloat16 compute
-    (``mixed_precision``) that keeps the heads from learning."""
+    (``mixed_precision``) that keeps the heads from learning, and so does a crop head (``crop_head``, set
+    up as ``model=vus_cpu`` does: its state vector trained on the uncommon car only, extra RoIs of it)
+    whose outputs do not reach the losses or the inference results."""
     images, targets = tiny_batch()
-    model = light_model(uncommon_rois=2, mixed_precision=mixed_precision).train()
+    crop = dict(crop_head=True, crop_rois=4, state_on="uncommon") if crop_head else {}
+    model = light_model(uncommon_rois=2, mixed_precision=mixed_precision, **crop).train()
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=1e-3)
-    for _ in range(25):  # about 20 steps reach it with this seed
+    # About 20 steps reach it with this seed; the crop head, from the image's pixels, about 35 and a
+    # lower learning rate to settle.
+    steps, milestone = (45, 30) if crop_head else (25, 25)
+    schedule = torch.optim.lr_scheduler.MultiStepLR(opt, [milestone], 0.1)
+    for _ in range(steps):
         loss = sum(model(images, [dict(t) for t in targets]).values())
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, 10.0)
         opt.step()
+        schedule.step()
     out = model.heads_on_boxes(images, [t["boxes"][:2] for t in targets])
     for o, t in zip(out, targets, strict=True):
         part = o["part_masks"][1, 0] >= 0.5
@@ -461,7 +476,57 @@ def test_part_and_state_heads_fit_a_fixed_batch(mixed_precision):
         assert iou > 0.7 > whole_car
         states = o["states"]
         assert float(states[1, 1]) > 0.5 > float(states[1].clone().index_fill_(0, torch.tensor([1]), 0).max())
-        assert float(states[0, 0]) > 0.5 > float(states[0, 1:].max())  # the common car: its own item
+        if not crop_head:  # the common car: its own item (state_on=uncommon does not train it)
+            assert float(states[0, 0]) > 0.5 > float(states[0, 1:].max())
         # The box classifier on the GT boxes tells the uncommon car from the common one.
         labels, share = t["labels"][:2], o["uncommon"]
         assert float(share[labels == 2].min()) > 0.5 > float(share[labels == 1].max())
+
+
+def test_crop_head_reads_each_box_at_one_scale_and_returns_the_box_frame():
+    head = CropPartStateHead(width=4, crop_size=16, context=0.25, resolution=8, num_states=3)
+    # The crop is the box grown by a quarter of its size on each side: a box half the image, centred on
+    # an image whose left half is 1 and right half 0, gives a crop that is 1 on its left half.
+    image = torch.zeros(1, 3, 40, 40)
+    image[..., :20] = 1
+    crop = head.crops(image, [torch.tensor([[10.0, 10.0, 30.0, 30.0]])])
+    assert crop.shape == (1, 3, 16, 16)
+    assert float(crop[0, :, :, :7].min()) == 1.0 and float(crop[0, :, :, 9:].max()) == 0.0
+    # Logits over the grown box map to the box: 1 over the box's own region of the crop, 0 around it.
+    grown = torch.zeros(1, 1, 24, 24)
+    grown[..., 4:20, 4:20] = 1  # the box is the middle 2/3 of the grown box (context 0.25)
+    box = head._box_frame(grown)
+    assert box.shape == (1, 8, 8) and float(box.min()) == 1.0
+    part, states = head(torch.randn(2, 3, 40, 50), [torch.tensor([[0.0, 0.0, 20, 30]]), torch.zeros(0, 4)])
+    assert part.shape == (1, 8, 8) and states.shape == (1, 3)
+    with pytest.raises(ValueError, match="crop_size"):
+        CropPartStateHead(crop_size=20)
+    with pytest.raises(ValueError, match="crop_context"):
+        CropPartStateHead(context=0.7)
+
+
+def test_crop_head_network_trains_infers_and_matches_heads_on_boxes():
+    model = light_model(crop_head=True, min_size=64, max_size=96, box_score_thresh=0.0).train()
+    heads = model.roi_heads
+    assert heads.state_head is None and heads.has_states
+    assert heads.mask_predictor.mask_fcn_logits.out_channels == 3  # no part channel on the FPN side
+    images, targets = tiny_batch()
+    losses = model(images, targets)
+    assert set(losses) == set(LOSS_NAMES) and all(torch.isfinite(v) for v in losses.values())
+    (losses["loss_part"] + losses["loss_state"]).backward()
+    assert float(heads.crop_head.part.weight.grad.abs().sum()) > 0
+    assert float(heads.crop_head.state[-1].weight.grad.abs().sum()) > 0
+    assert heads.mask_head[0][0].weight.grad is None  # the part and state losses stay in the crop head
+    model.eval()
+    images = [images[0], images[1][:, :80, :100]]
+    with torch.no_grad():
+        out = model(images)
+    assert all(len(r["boxes"]) for r in out)
+    on_boxes = model.heads_on_boxes(images, [r["boxes"] for r in out])
+    for r, o, (h, w) in zip(out, on_boxes, [(H, W), (80, 100)], strict=True):
+        assert r["part_masks"].shape == (len(r["boxes"]), 1, h, w) and r["states"].shape == (len(r["boxes"]), 12)
+        torch.testing.assert_close(o["part_masks"], r["part_masks"], atol=1e-4, rtol=0)
+        torch.testing.assert_close(o["states"], r["states"], atol=1e-4, rtol=0)
+    assert any(k.startswith("roi_heads.crop_head.") for k in model.state_dict())
+    no_state = light_model(crop_head=True, state_head="none")
+    assert no_state.roi_heads.crop_head.state is None and not no_state.roi_heads.has_states

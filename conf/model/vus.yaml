@@ -30,6 +30,14 @@ model:
   part_loss_weight: 1.0
   state_loss_weight: 1.0
   state_pos_weight: 1.0
+  # The part mask and the state vector from a small CNN of their own on each RoI's crop of the input
+  # image (the box grown by crop_context, resampled to crop_size pixels), not from the FPN features of
+  # the mask branch (false: the paper). state_head: none still turns the state vector off.
+  crop_head: false
+  crop_width: 16
+  crop_size: 64
+  crop_context: 0.1
+  crop_rois: 0                  # extra jittered RoIs of each uncommon car for the crop head only
   min_size: 800
   max_size: 1333
   # off | bf16 | auto: the backbone, the RPN's conv and the RoI heads in bfloat16 (auto: where the device

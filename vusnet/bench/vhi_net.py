@@ -100,7 +100,7 @@ def main(argv: list[str]) -> dict:
 
     with torch.no_grad():
         image_list, _ = net.detector.transform(image)
-        features = net.detector.backbone(image_list.tensors)
+        features = net.detector.features(image_list.tensors)
 
         def detector():
             net.detector(image)

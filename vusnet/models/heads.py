@@ -5,11 +5,14 @@ Shapes: P = number of RoIs, M = mask resolution (28), C = channels of the fused 
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 from torchvision.models.detection.faster_rcnn import TwoMLPHead
 from torchvision.models.detection.roi_heads import project_masks_on_boxes
+from torchvision.ops import roi_align
 
 #: Where the state vector is regressed from.
 STATE_HEADS = ("mask_branch", "box_branch", "none")
@@ -174,3 +177,102 @@ def jittered_copies(boxes: Tensor, copies: int, jitter: float, image_shape: tupl
     out[:, 0::2] = out[:, 0::2].clamp(0, w)
     out[:, 1::2] = out[:, 1::2].clamp(0, h)
     return out
+
+
+def _conv_block(cin: int, cout: int) -> nn.Sequential:
+    """Two 3x3 conv + GroupNorm + ReLU layers. GroupNorm, not BatchNorm: a training step's crops are a few
+    cars of two images, many of them jittered copies of one car, so batch statistics would describe those
+    cars rather than cars in general (and differ from what inference normalises with)."""
+    layers: list[nn.Module] = []
+    for i, o in ((cin, cout), (cout, cout)):
+        norm = nn.GroupNorm(math.gcd(8, o), o)
+        layers += [nn.Conv2d(i, o, 3, padding=1, bias=False), norm, nn.ReLU(inplace=True)]
+    return nn.Sequential(*layers)
+
+
+class CropPartStateHead(nn.Module):
+    """Dynamic-part mask and state vector from the car's own pixels (``model.crop_head``).
+
+    Instead of the FPN features pooled into the mask branch, a small U-shaped CNN reads each RoI's crop of
+    the network's input image: the box grown by ``context`` of its width / height on every side, resampled
+    to ``crop_size`` pixels (RoIAlign), whatever the car's size in the image. A car then reaches the head
+    at one scale, centred, its own pixels only; a car of 30 pixels, which the FPN gives a few feature
+    cells, fills the crop. Encoder: four stages of two 3x3 convs (``width`` x 1, 2, 4, 8 channels), 2x2
+    max-pool between them; decoder: two upsampling stages with skip connections back to ``crop_size / 2``,
+    a 1x1 conv to the part logits, resampled to the box's own ``resolution`` frame (the frame of
+    torchvision's mask targets and of ``paste_masks_in_image``). The state logits come from a 2-layer MLP
+    (64 hidden units) on the encoder's global average pool and, with the part output, the decoder's
+    features averaged under the predicted part mask: where the part is says which item it is.
+
+    ``forward(images, boxes)``: images (B, 3, H, W), the normalised batch the backbone reads; boxes per
+    image (P_i, 4) xyxy in its pixels. Returns part logits (P, resolution, resolution) (None without
+    ``part``) and state logits (P, num_states) (None without ``num_states``).
+    """
+
+    def __init__(
+        self,
+        width: int = 16,
+        crop_size: int = 64,
+        context: float = 0.1,
+        resolution: int = 28,
+        num_states: int = 12,
+        part: bool = True,
+    ):
+        super().__init__()
+        if crop_size % 8 or crop_size < 16:
+            raise ValueError(f"model.crop_size: expected a multiple of 8 of at least 16, got {crop_size}")
+        if not 0.0 <= context <= 0.5:
+            raise ValueError(f"model.crop_context: expected a fraction in [0, 0.5], got {context}")
+        if width < 1:
+            raise ValueError(f"model.crop_width: expected >= 1 channels, got {width}")
+        self.crop_size, self.context, self.resolution = int(crop_size), float(context), int(resolution)
+        w = int(width)
+        self.enc = nn.ModuleList([_conv_block(3, w), _conv_block(w, 2 * w), _conv_block(2 * w, 4 * w)])
+        self.bottom = _conv_block(4 * w, 8 * w)
+        self.part = None
+        if part:
+            self.up3 = _conv_block(8 * w + 4 * w, 4 * w)
+            self.up2 = _conv_block(4 * w + 2 * w, 2 * w)
+            self.part = nn.Conv2d(2 * w, 1, 1)
+        self.state = None
+        if num_states:
+            inputs = 8 * w + (2 * w if part else 0)
+            self.state = nn.Sequential(nn.Linear(inputs, 64), nn.ReLU(inplace=True), nn.Linear(64, num_states))
+
+    def crops(self, images: Tensor, boxes: list[Tensor]) -> Tensor:
+        """(P, 3, crop_size, crop_size) crops of the boxes grown by ``context``."""
+        grown = []
+        for b in boxes:
+            wh = (b[:, 2:] - b[:, :2]).repeat(1, 2)
+            grown.append(b + wh * self.context * b.new_tensor([-1.0, -1.0, 1.0, 1.0]))
+        return roi_align(images, grown, self.crop_size, spatial_scale=1.0, sampling_ratio=2)
+
+    def forward(self, images: Tensor, boxes: list[Tensor]) -> tuple[Tensor | None, Tensor | None]:
+        x = self.crops(images, boxes)
+        skips = []
+        for stage in self.enc:
+            x = stage(x)
+            skips.append(x)
+            x = F.max_pool2d(x, 2)
+        x = self.bottom(x)
+        pooled = [x.mean((2, 3))]
+        part = None
+        if self.part is not None:
+            y = self.up3(torch.cat([F.interpolate(x, scale_factor=2.0), skips[2]], 1))
+            y = self.up2(torch.cat([F.interpolate(y, scale_factor=2.0), skips[1]], 1))
+            logits = self.part(y)
+            weight = logits.sigmoid()
+            pooled.append((y * weight).sum((2, 3)) / weight.sum((2, 3)).clamp_min(1.0))
+            part = self._box_frame(logits)
+        states = self.state(torch.cat(pooled, 1)) if self.state is not None else None
+        return part, states
+
+    def _box_frame(self, logits: Tensor) -> Tensor:
+        """Logits over the grown box (P, 1, s, s) resampled to the box itself: (P, resolution, resolution)."""
+        s = logits.shape[-1]
+        lo = s * self.context / (1 + 2 * self.context)
+        box = logits.new_tensor([[lo, lo, s - lo, s - lo]]).expand(len(logits), 4)
+        rois = torch.cat([torch.arange(len(logits), dtype=logits.dtype, device=logits.device)[:, None], box], 1)
+        # aligned: cell j of the crop's grid spans [j, j + 1), so the box is exactly [lo, s - lo] of it (the
+        # crop and torchvision's mask targets share RoIAlign's unaligned half-pixel offset in the image).
+        return roi_align(logits, rois, self.resolution, spatial_scale=1.0, sampling_ratio=2, aligned=True)[:, 0]

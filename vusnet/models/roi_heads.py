@@ -23,7 +23,18 @@ from torchvision.models.detection.roi_heads import (
     maskrcnn_loss,
 )
 
-from vusnet.models.heads import balanced_subset, gather_per_roi, jittered_copies, part_mask_loss, state_loss
+from vusnet.models.heads import (
+    CropPartStateHead,
+    balanced_subset,
+    gather_per_roi,
+    jittered_copies,
+    part_mask_loss,
+    state_loss,
+)
+
+#: Key of the network's normalised input batch in the features dict the RoI heads get when a
+#: :class:`~vusnet.models.heads.CropPartStateHead` reads it (the RoI poolers read only the FPN levels).
+IMAGE_KEY = "image"
 
 
 class VUSRoIHeads(RoIHeads):
@@ -36,6 +47,13 @@ class VUSRoIHeads(RoIHeads):
         state_head: module mapping features to (P, num_states) logits, or None.
         state_source: ``mask_branch`` (input: the mask head's conv features, the paper) or ``box_branch``
             (input: ``state_roi_pool`` 7x7 RoIAlign features, the authors' release).
+        crop_head: a :class:`~vusnet.models.heads.CropPartStateHead` that gives the part mask (with
+            ``part_head``) and the state vector (in place of ``state_head``) from crops of the input image
+            (``features[IMAGE_KEY]``); the mask predictor then has K channels. None: the paper's heads.
+        crop_rois: with a crop head, the extra training RoIs of every uncommon-state GT car that go to the
+            crop head only (jittered copies as for ``uncommon_rois``; the crop head is cheap, the FPN mask
+            branch is not). The crop head trains on these and on the multi-task RoIs its losses use (with
+            ``state_on=uncommon``, those matched to uncommon cars only).
         state_on: ``all`` (every positive RoI; common cars learn the all-zero vector) or ``uncommon``.
         part_pos_weight: positive-pixel weight of L_part.
         uncommon_rois: extra RoIs of every uncommon-state GT car in the multi-task (mask) branch: the GT box
@@ -73,6 +91,8 @@ class VUSRoIHeads(RoIHeads):
         state_head: nn.Module | None = None,
         state_source: str = "mask_branch",
         state_roi_pool: nn.Module | None = None,
+        crop_head: CropPartStateHead | None = None,
+        crop_rois: int = 0,
         state_on: str = "all",
         part_pos_weight: float = 10.0,
         uncommon_rois: int = 0,
@@ -97,6 +117,11 @@ class VUSRoIHeads(RoIHeads):
         self.state_head = state_head
         self.state_source = state_source
         self.state_roi_pool = state_roi_pool
+        self.crop_head = crop_head
+        if crop_head is not None and state_head is not None:
+            raise ValueError("VUSRoIHeads: crop_head gives the state vector; pass state_head=None with it")
+        if crop_head is not None and part_head != (crop_head.part is not None):
+            raise ValueError("VUSRoIHeads: part_head and the crop head's part output must agree")
         self.state_on = state_on
         self.part_pos_weight = float(part_pos_weight)
         if uncommon_rois < 0:
@@ -107,12 +132,16 @@ class VUSRoIHeads(RoIHeads):
         if state_pos_weight <= 0:
             raise ValueError(f"model.state_pos_weight: expected > 0, got {state_pos_weight}")
         self.uncommon_rois = int(uncommon_rois)
+        if crop_rois < 0:
+            raise ValueError(f"model.crop_rois: expected >= 0, got {crop_rois}")
+        self.crop_rois = int(crop_rois)
         if mask_rois_per_image < 0:
             raise ValueError(f"model.mask_rois_per_image: expected >= 0 (0: every positive), got {mask_rois_per_image}")
         self.mask_rois_per_image = int(mask_rois_per_image)
         self.roi_jitter = float(roi_jitter)
-        if self.uncommon_rois:
-            jittered_copies(torch.zeros(0, 4), self.uncommon_rois, self.roi_jitter, (1, 1))  # validates
+        if self.uncommon_rois or self.crop_rois:
+            copies = max(self.uncommon_rois, self.crop_rois)
+            jittered_copies(torch.zeros(0, 4), copies, self.roi_jitter, (1, 1))  # validates
         self.part_loss_weight = float(part_loss_weight)
         self.state_loss_weight = float(state_loss_weight)
         self.state_pos_weight = float(state_pos_weight)
@@ -125,10 +154,26 @@ class VUSRoIHeads(RoIHeads):
         """The box branch on ``boxes``: class logits (P, K) and box regression (P, 4 K)."""
         return self.box_predictor(self.box_head(self.box_roi_pool(features, boxes, image_shapes)))
 
-    def _state_logits(self, features, rois, image_shapes, mask_features: Tensor) -> Tensor:
+    @property
+    def has_states(self) -> bool:
+        """Whether the heads predict the state vector (a state head or the crop head's state output)."""
+        return self.state_head is not None or (self.crop_head is not None and self.crop_head.state is not None)
+
+    def _part_state_logits(
+        self, features, rois: list[Tensor], image_shapes, mask_features: Tensor, mask_logits: Tensor
+    ) -> tuple[Tensor | None, Tensor | None]:
+        """Part logits (P, M, M) and state logits (P, S) of the multi-task RoIs (None where the heads have
+        no such output): from the crop head, or the mask predictor's extra channel and the state head."""
+        if self.crop_head is not None:
+            if IMAGE_KEY not in features:
+                raise KeyError(f"VUSRoIHeads: the crop head needs the input batch as features[{IMAGE_KEY!r}]")
+            return self.crop_head(features[IMAGE_KEY], rois)
+        part = mask_logits[:, self.num_classes] if self.part_head else None
+        if self.state_head is None:
+            return part, None
         if self.state_source == "mask_branch":
-            return self.state_head(mask_features)
-        return self.state_head(self.state_roi_pool(features, rois, image_shapes))
+            return part, self.state_head(mask_features)
+        return part, self.state_head(self.state_roi_pool(features, rois, image_shapes))
 
     def forward(
         self,
@@ -156,7 +201,7 @@ class VUSRoIHeads(RoIHeads):
             pos = torch.where(lab > 0)[0]
             if self.mask_rois_per_image:
                 pos = pos[balanced_subset(idx[pos], self.mask_rois_per_image)]
-            extra_props, extra_idx = self.uncommon_roi_copies(t["boxes"], t["labels"], shape)
+            extra_props, extra_idx = self.uncommon_roi_copies(t["boxes"], t["labels"], shape, self.uncommon_rois)
             pos_props.append(torch.cat([props[pos], extra_props.to(props.dtype)]))
             pos_idx.append(torch.cat([idx[pos], extra_idx.to(idx.device)]))
 
@@ -166,26 +211,29 @@ class VUSRoIHeads(RoIHeads):
         losses["loss_mask"] = maskrcnn_loss(
             mask_logits[:, : self.num_classes], pos_props, [t["masks"] for t in targets], gt_labels, pos_idx
         )
-        if self.part_head:
+        multi_props, multi_idx = pos_props, pos_idx
+        if self.crop_head is not None:
+            multi_props, multi_idx = self._crop_training_rois(pos_props, pos_idx, targets, image_shapes)
+        part_logits, logits = self._part_state_logits(features, multi_props, image_shapes, mask_features, mask_logits)
+        if part_logits is not None:
             losses["loss_part"] = part_mask_loss(
-                mask_logits[:, self.num_classes],
-                pos_props,
+                part_logits,
+                multi_props,
                 [t["part_masks"] for t in targets],
                 gt_labels,
-                pos_idx,
+                multi_idx,
                 self.uncommon_label,
                 self.part_pos_weight,
             )
             if self.part_loss_weight != 1.0:
                 losses["loss_part"] = losses["loss_part"] * self.part_loss_weight
-        if self.state_head is not None:
-            logits = self._state_logits(features, pos_props, image_shapes, mask_features)
-            gt_states = gather_per_roi([t["states"] for t in targets], pos_idx)
+        if logits is not None:
+            gt_states = gather_per_roi([t["states"] for t in targets], multi_idx)
             keep = None
             if self.state_on == "uncommon":
-                keep = gather_per_roi(gt_labels, pos_idx) == self.uncommon_label
+                keep = gather_per_roi(gt_labels, multi_idx) == self.uncommon_label
             elif self.person_label is not None:
-                keep = gather_per_roi(gt_labels, pos_idx) != self.person_label
+                keep = gather_per_roi(gt_labels, multi_idx) != self.person_label
             losses["loss_state"] = state_loss(logits, gt_states, keep, pos_weight=self.state_pos_weight)
             if self.state_loss_weight != 1.0:
                 losses["loss_state"] = losses["loss_state"] * self.state_loss_weight
@@ -194,15 +242,31 @@ class VUSRoIHeads(RoIHeads):
             losses["loss_keypoint"] = kp_loss
         return losses
 
-    def uncommon_roi_copies(self, gt_boxes: Tensor, gt_labels: Tensor, image_shape) -> tuple[Tensor, Tensor]:
-        """The extra multi-task-branch RoIs of one image: ``uncommon_rois`` per GT car labelled
-        ``uncommon_label`` (:func:`~vusnet.models.heads.jittered_copies`), (R, 4) xyxy pixels, and the GT
-        index of each, (R,) int64. Empty when ``uncommon_rois`` is 0 or the image has no such car."""
+    def _crop_training_rois(self, pos_props, pos_idx, targets, image_shapes) -> tuple[list[Tensor], list[Tensor]]:
+        """The crop head's training RoIs per image and their GT indices: the multi-task RoIs its losses
+        use (with ``state_on=uncommon``, those matched to uncommon cars) and
+        ``crop_rois`` jittered copies of each uncommon GT car."""
+        props_out, idx_out = [], []
+        for props, idx, t, shape in zip(pos_props, pos_idx, targets, image_shapes, strict=True):
+            if self.state_on == "uncommon":
+                keep = t["labels"][idx] == self.uncommon_label
+                props, idx = props[keep], idx[keep]
+            extra_props, extra_idx = self.uncommon_roi_copies(t["boxes"], t["labels"], shape, self.crop_rois)
+            props_out.append(torch.cat([props, extra_props.to(props.dtype)]))
+            idx_out.append(torch.cat([idx, extra_idx.to(idx.device)]))
+        return props_out, idx_out
+
+    def uncommon_roi_copies(
+        self, gt_boxes: Tensor, gt_labels: Tensor, image_shape, copies: int
+    ) -> tuple[Tensor, Tensor]:
+        """Extra training RoIs of one image: ``copies`` per GT car labelled ``uncommon_label`` (the box
+        and jittered copies, :func:`~vusnet.models.heads.jittered_copies`), (R, 4) xyxy pixels, and the GT
+        index of each, (R,) int64. Empty when ``copies`` is 0 or the image has no such car."""
         cars = torch.where(gt_labels == self.uncommon_label)[0]
-        if not self.uncommon_rois or len(cars) == 0:
+        if not copies or len(cars) == 0:
             return gt_boxes.new_zeros(0, 4), torch.zeros(0, dtype=torch.int64, device=gt_boxes.device)
-        boxes = jittered_copies(gt_boxes[cars], self.uncommon_rois, self.roi_jitter, tuple(image_shape))
-        return boxes, cars.repeat_interleave(self.uncommon_rois)
+        boxes = jittered_copies(gt_boxes[cars], copies, self.roi_jitter, tuple(image_shape))
+        return boxes, cars.repeat_interleave(copies)
 
     def _keypoint_loss(self, features, proposals, labels, matched_idxs, image_shapes, targets) -> Tensor:
         """torchvision's keypoint loss on the RoIs matched to a person (cars' RoIs have no keypoints)."""
@@ -229,13 +293,13 @@ class VUSRoIHeads(RoIHeads):
         (n, M, M) part probabilities in the box frame (None without a part head) and ``states`` (n, S)
         probabilities (None without a state head). The VHI network's vehicle and spatial streams use it."""
         mask_features = self.mask_head(self.mask_roi_pool(features, boxes, image_shapes))
-        parts = None
-        if self.part_head:
-            parts = self.mask_predictor(mask_features)[:, self.num_classes].sigmoid()
-        states = None
-        if self.state_head is not None:
-            states = self._state_logits(features, boxes, image_shapes, mask_features).sigmoid()
-        return {"mask_features": mask_features, "part_masks": parts, "states": states}
+        mask_logits = self.mask_predictor(mask_features)
+        parts, states = self._part_state_logits(features, boxes, image_shapes, mask_features, mask_logits)
+        return {
+            "mask_features": mask_features,
+            "part_masks": None if parts is None else parts.sigmoid(),
+            "states": None if states is None else states.sigmoid(),
+        }
 
     def uncommon_share(self, features, boxes: list[Tensor], image_shapes, car_label: int) -> Tensor:
         """The box classifier on given boxes: ``P(uncommon) / (P(car) + P(uncommon))``, (n,) float32, how
@@ -255,14 +319,13 @@ class VUSRoIHeads(RoIHeads):
         for r, prob in zip(result, maskrcnn_inference(mask_logits[:, : self.num_classes], labels), strict=True):
             r["masks"] = prob
         counts = [len(b) for b in boxes]
-        if self.part_head:
-            parts = mask_logits[:, self.num_classes : self.num_classes + 1].sigmoid()
-            for r, p in zip(result, parts.split(counts, dim=0), strict=True):
+        parts, states = self._part_state_logits(features, boxes, image_shapes, mask_features, mask_logits)
+        if parts is not None:
+            for r, p in zip(result, parts[:, None].sigmoid().split(counts, dim=0), strict=True):
                 r["part_masks"] = p
-        if self.state_head is not None:
-            states = self._state_logits(features, boxes, image_shapes, mask_features).sigmoid()
-            for r, s in zip(result, states.split(counts, dim=0), strict=True):
-                r["states"] = s
+        if states is not None:
+            for r, st in zip(result, states.sigmoid().split(counts, dim=0), strict=True):
+                r["states"] = st
         if self.has_keypoint():
             people = [lab == self.person_label for lab in labels]
             person_boxes = [b[p] for b, p in zip(boxes, people, strict=True)]

@@ -152,7 +152,7 @@ class VHINet(nn.Module):
         heads = self.detector.roi_heads
         if use_part_channel and not heads.part_head:
             raise ValueError("VHINet use_part_channel needs the detector's part head (model.model.part_head=true)")
-        if use_vehicle_branch and heads.state_head is None:
+        if use_vehicle_branch and not heads.has_states:
             raise ValueError("VHINet use_vehicle_branch needs the detector's state head (model.model.state_head)")
         self.freeze_detector = bool(freeze_detector)
         self.pairs_from = pairs_from
@@ -350,7 +350,7 @@ class VHINet(nn.Module):
         image_list, t_targets = self._transform(images, targets, full=end_to_end)
         losses: dict[str, Tensor] = {}
         with torch.no_grad() if self.freeze_detector else contextlib.nullcontext():
-            features = self.detector.backbone(image_list.tensors)
+            features = self.detector.features(image_list.tensors)
         if end_to_end:
             prepared = self.detector.prepare_targets(t_targets)
             proposals, rpn_losses = self.detector.rpn(image_list, features, prepared)
@@ -395,7 +395,7 @@ class VHINet(nn.Module):
     def predict(self, images: list[Tensor], targets: list[dict] | None = None) -> list[dict]:
         original_sizes = [tuple(im.shape[-2:]) for im in images]
         image_list, t_targets = self._transform(images, targets, full=False)
-        features = self.detector.backbone(image_list.tensors)
+        features = self.detector.features(image_list.tensors)
         detections = self._detect(image_list, features)
         sizes = image_list.image_sizes
         results = [dict(d) for d in detections]

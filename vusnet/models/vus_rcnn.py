@@ -28,10 +28,10 @@ from torchvision.ops import MultiScaleRoIAlign
 
 from augment.vocab import CATEGORY_CAR, CATEGORY_CAR_UNCOMMON, CATEGORY_PERSON, NUM_STATES
 from vusnet.models.backbones import build_backbones, num_fpn_levels, roi_feature_names
-from vusnet.models.heads import STATE_HEADS, BoxBranchStateHead, MaskBranchStateHead
+from vusnet.models.heads import STATE_HEADS, BoxBranchStateHead, CropPartStateHead, MaskBranchStateHead
 from vusnet.models.init import backbone_state, load_matching, load_state_dict_file, to_network_keys
 from vusnet.models.precision import compute_in_bf16_
-from vusnet.models.roi_heads import VUSRoIHeads
+from vusnet.models.roi_heads import IMAGE_KEY, VUSRoIHeads
 from vusnet.models.transform import VUSTransform
 
 log = logging.getLogger(__name__)
@@ -50,6 +50,15 @@ LOSS_NAMES = (
 KEYPOINT_LOSS = "loss_keypoint"
 #: Per-instance target fields that follow their instance when :meth:`VUSMaskRCNN.prepare_targets` drops some.
 INSTANCE_FIELDS = ("boxes", "labels", "masks", "part_masks", "states", "keypoints")
+
+
+class FPNLevelsRPN(RegionProposalNetwork):
+    """torchvision's RPN on the FPN levels of a features dict that may also hold the input batch
+    (``IMAGE_KEY``, for a crop head): the RPN head runs on every entry it is given."""
+
+    def forward(self, images, features: dict[str, Tensor], targets=None):
+        levels = {k: v for k, v in features.items() if k != IMAGE_KEY}
+        return super().forward(images, levels, targets)
 
 
 class VUSMaskRCNN(GeneralizedRCNN):
@@ -79,6 +88,12 @@ class VUSMaskRCNN(GeneralizedRCNN):
             instances taking turns (0: all, the paper; ``VUSRoIHeads``).
         part_loss_weight, state_loss_weight: factors of L_part and L_state (1: the paper's plain sum).
         state_pos_weight: weight of the set items in L_state's cross-entropy (1: the paper).
+        crop_head: the part mask and the state vector come from a small CNN of their own on each RoI's
+            crop of the input image (:class:`~vusnet.models.heads.CropPartStateHead`: the box grown by
+            ``crop_context`` on each side, resampled to ``crop_size`` pixels, ``crop_width`` channels in
+            its first stage), not from the FPN features of the mask branch; ``state_head`` then only says
+            whether there is a state vector (``none``: no). ``crop_rois``: extra jittered training RoIs of
+            each uncommon-state GT car for the crop head only (``VUSRoIHeads``). Off: the paper's heads.
         person_head: also detect people: the person class (``CATEGORY_PERSON``, 3; ``num_classes`` grows to
             at least 4 and ``keep_labels`` gains it) and a COCO keypoint branch (torchvision's
             ``KeypointRCNNHeads`` + ``KeypointRCNNPredictor`` on 14x14 RoIAlign, ``keypointrcnn_loss``,
@@ -131,6 +146,11 @@ class VUSMaskRCNN(GeneralizedRCNN):
         part_loss_weight: float = 1.0,
         state_loss_weight: float = 1.0,
         state_pos_weight: float = 1.0,
+        crop_head: bool = False,
+        crop_width: int = 16,
+        crop_size: int = 64,
+        crop_context: float = 0.1,
+        crop_rois: int = 0,
         uncommon_label: int = CATEGORY_CAR_UNCOMMON,
         min_size: int = 800,
         max_size: int = 1333,
@@ -168,7 +188,7 @@ class VUSMaskRCNN(GeneralizedRCNN):
             anchors = AnchorGenerator(((32,), (64,), (128,), (256,), (512,)), ((0.5, 1.0, 2.0),) * 5)
         else:  # MobileNetV3-FPN: all sizes on every level (torchvision's mobilenet detectors)
             anchors = AnchorGenerator(((32, 64, 128, 256, 512),) * levels, ((0.5, 1.0, 2.0),) * levels)
-        rpn = RegionProposalNetwork(
+        rpn = FPNLevelsRPN(
             anchors,
             RPNHead(c, anchors.num_anchors_per_location()[0]),
             fg_iou_thresh=0.7,
@@ -181,9 +201,12 @@ class VUSMaskRCNN(GeneralizedRCNN):
         )
         box_roi_pool = MultiScaleRoIAlign(roi_names, output_size=7, sampling_ratio=2)
         mask_roi_pool = MultiScaleRoIAlign(roi_names, output_size=14, sampling_ratio=2)
-        mask_channels = num_classes + 1 if part_head else num_classes
-        state_module, state_pool, state_source = None, None, "mask_branch"
-        if state_head == "mask_branch":
+        mask_channels = num_classes + 1 if part_head and not crop_head else num_classes
+        state_module, state_pool, state_source, crop = None, None, "mask_branch", None
+        if crop_head:
+            states = num_states if state_head != "none" else 0
+            crop = CropPartStateHead(crop_width, crop_size, crop_context, 28, states, part=part_head)
+        elif state_head == "mask_branch":
             state_module = MaskBranchStateHead(256, 14, num_states)
         elif state_head == "box_branch":
             state_module = BoxBranchStateHead(c, 7, 1024, num_states)
@@ -210,6 +233,8 @@ class VUSMaskRCNN(GeneralizedRCNN):
             state_source=state_source,
             **self._keypoint_heads(person_head, roi_names, c, keypoint_layers, num_keypoints),
             state_roi_pool=state_pool,
+            crop_head=crop,
+            crop_rois=crop_rois,
             state_on=state_on,
             part_pos_weight=part_pos_weight,
             uncommon_rois=uncommon_rois,
@@ -243,7 +268,15 @@ class VUSMaskRCNN(GeneralizedRCNN):
         """What ``mixed_precision`` computes in bfloat16: the convolutions and fully connected layers of
         the backbone, the RPN and the RoI heads; anchors, proposals, boxes and losses stay float32."""
         heads = self.roi_heads
-        names = ("box_head", "mask_head", "mask_predictor", "state_head", "keypoint_head", "keypoint_predictor")
+        names = (
+            "box_head",
+            "mask_head",
+            "mask_predictor",
+            "state_head",
+            "crop_head",
+            "keypoint_head",
+            "keypoint_predictor",
+        )
         found = [getattr(heads, n, None) for n in names]
         return [self.backbone, self.rpn.head, *(m for m in found if m is not None)]
 
@@ -321,10 +354,30 @@ class VUSMaskRCNN(GeneralizedRCNN):
             out.append(t)
         return out
 
+    def features(self, batch: Tensor) -> dict[str, Tensor]:
+        """What the RPN and the RoI heads read of the normalised input ``batch`` (B, 3, H, W): the FPN
+        levels, and with a crop head the batch itself under ``IMAGE_KEY`` (the RPN leaves it out)."""
+        features = self.backbone(batch)
+        if self.roi_heads.crop_head is None:
+            return features
+        return {**features, IMAGE_KEY: batch}
+
     def forward(self, images: list[Tensor], targets: list[dict[str, Tensor]] | None = None):
+        """``GeneralizedRCNN.forward`` with the targets prepared (:meth:`prepare_targets`, which also
+        drops degenerate boxes) and the heads given :meth:`features`."""
+        if self.training and targets is None:
+            raise ValueError("VUSMaskRCNN: targets are required in training mode")
         if targets is not None:
             targets = self.prepare_targets(targets)
-        return super().forward(images, targets)
+        original = [cast(tuple[int, int], tuple(im.shape[-2:])) for im in images]
+        batch, targets = self.transform(images, targets)
+        features = self.features(batch.tensors)
+        proposals, proposal_losses = self.rpn(batch, features, targets)
+        detections, detector_losses = self.roi_heads(features, proposals, batch.image_sizes, targets)
+        detections = self.transform.postprocess(detections, batch.image_sizes, original)
+        if self.training:
+            return {**detector_losses, **proposal_losses}
+        return detections
 
     @torch.no_grad()
     def heads_on_boxes(self, images: list[Tensor], boxes: list[Tensor]) -> list[dict[str, Tensor]]:
@@ -350,7 +403,7 @@ class VUSMaskRCNN(GeneralizedRCNN):
         Evaluation runs both on every batch, and the backbone is most of the cost of either."""
         out: list[dict[str, Tensor]] = [{} for _ in images]
         counts = [len(b) for b in boxes]
-        multi_task = self.part_head or self.roi_heads.state_head is not None
+        multi_task = self.part_head or self.roi_heads.has_states
         two_car_classes = self.roi_heads.num_classes > max(CATEGORY_CAR, self.roi_heads.uncommon_label)
         on_boxes = sum(counts) > 0 and (multi_task or two_car_classes)
         if not detect and not on_boxes:
@@ -360,7 +413,7 @@ class VUSMaskRCNN(GeneralizedRCNN):
         try:
             original = [cast(tuple[int, int], tuple(im.shape[-2:])) for im in images]
             batch, _ = self.transform(images)
-            features = self.backbone(batch.tensors)
+            features = self.features(batch.tensors)
             detections = None
             if detect:
                 proposals, _ = self.rpn(batch, features)
