@@ -372,3 +372,29 @@ def test_ddp_jobs_of_a_sweep_share_their_job_folder(outputs):
         rank1 = (sweep_dir / job / "train_ddp_process_1.log").read_text()
         assert f"[rank: 1] Seed set to {seed}" in rank1
     assert not (outputs / "runs").exists()
+
+
+def test_crop_head_experiment_builds_the_cpu_default_with_the_crop_head_and_its_memory():
+    """``experiment=crop_head`` changes only the multi-task branch of ``make train``'s network: the crop
+    head with its memory is built, the rest of the configuration is the default's."""
+    import warnings
+
+    from omegaconf import OmegaConf
+
+    import vusnet.cli.train  # noqa: F401  (registers the resolvers)
+    from vusnet.models import VUSMaskRCNN
+
+    default, crop = _compose([]), _compose(["experiment=crop_head"])
+    changed = {"crop_head", "crop_rois", "crop_memory", "crop_memory_batch", "state_on", "state_pos_weight"}
+    changed.add("part_pos_weight")
+    for key, value in OmegaConf.to_container(default.model.model).items():
+        if key not in changed:
+            assert crop.model.model[key] == value, key
+    assert OmegaConf.to_container(crop.data) == OmegaConf.to_container(default.data)
+    args = {k: v for k, v in OmegaConf.to_container(crop.model.model, resolve=True).items() if k != "_target_"}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        net = VUSMaskRCNN(**args)
+    heads = net.roi_heads
+    assert heads.crop_head is not None and heads.crop_memory is not None and heads.crop_memory.size == 1024
+    assert heads.state_head is None and heads.state_on == "uncommon"

@@ -16,6 +16,7 @@ import vusnet.models.roi_heads as roi_heads_module
 from vusnet.models import LOSS_NAMES, VUSMaskRCNN
 from vusnet.models.heads import (
     MAX_ROI_JITTER,
+    CropMemory,
     CropPartStateHead,
     balanced_subset,
     jittered_copies,
@@ -497,7 +498,7 @@ def test_crop_head_reads_each_box_at_one_scale_and_returns_the_box_frame():
     grown[..., 4:20, 4:20] = 1  # the box is the middle 2/3 of the grown box (context 0.25)
     box = head._box_frame(grown)
     assert box.shape == (1, 8, 8) and float(box.min()) == 1.0
-    part, states = head(torch.randn(2, 3, 40, 50), [torch.tensor([[0.0, 0.0, 20, 30]]), torch.zeros(0, 4)])
+    part, states = head(head.crops(torch.randn(2, 3, 40, 50), [torch.tensor([[0.0, 0.0, 20, 30]]), torch.zeros(0, 4)]))
     assert part.shape == (1, 8, 8) and states.shape == (1, 3)
     with pytest.raises(ValueError, match="crop_size"):
         CropPartStateHead(crop_size=20)
@@ -530,3 +531,51 @@ def test_crop_head_network_trains_infers_and_matches_heads_on_boxes():
     assert any(k.startswith("roi_heads.crop_head.") for k in model.state_dict())
     no_state = light_model(crop_head=True, state_head="none")
     assert no_state.roi_heads.crop_head.state is None and not no_state.roi_heads.has_states
+
+
+def test_crop_memory_is_a_ring_sampled_without_repeats():
+    memory = CropMemory(4, crop_size=16, resolution=8, num_states=3)
+    assert memory.sample(2) is None  # empty
+    crops = torch.arange(6, dtype=torch.float32).view(6, 1, 1, 1).expand(6, 3, 16, 16)
+    parts = torch.rand(6, 8, 8)
+    states = (torch.arange(18).view(6, 3) % 2).float()
+    memory.add(crops[:3], parts[:3], states[:3])
+    got = memory.sample(10)
+    assert got is not None and len(got[0]) == 3  # only what was written
+    assert sorted(got[0][:, 0, 0, 0].tolist()) == [0.0, 1.0, 2.0]
+    memory.add(crops[3:], parts[3:], states[3:])  # 6 written into 4 slots: 0 and 1 are overwritten
+    assert int(memory.written) == 6
+    values = memory.sample(10)[0][:, 0, 0, 0]
+    assert sorted(values.tolist()) == [2.0, 3.0, 4.0, 5.0]
+    entry = int((memory.crops[:, 0, 0, 0] == 5).nonzero()[0])
+    torch.testing.assert_close(memory.parts[entry].float(), parts[5], atol=1e-3, rtol=0)
+    assert memory.states[entry].tolist() == states[5].tolist()
+
+
+def test_crop_memory_keeps_uncommon_crops_and_trains_on_them_in_later_steps():
+    images, targets = tiny_batch()
+    model = light_model(crop_head=True, crop_memory=16, crop_memory_batch=8, crop_rois=2, state_on="uncommon")
+    model.train()
+    memory = model.roi_heads.crop_memory
+    model(images, [dict(t) for t in targets])
+    uncommon = sum(int((t["labels"] == 2).sum()) for t in targets)
+    assert int(memory.written) >= 2 * uncommon  # every uncommon car's RoIs, its 2 copies at least
+    stored = min(int(memory.written), memory.size)
+    assert float(memory.parts[:stored].float().amax()) > 0  # their part targets came along
+    # A step whose images hold no uncommon car trains the part and state outputs on the recalled crops
+    # only; without the memory those losses are 0.
+    common = [dict(t, labels=torch.ones_like(t["labels"])) for t in targets]
+    losses = model(images, common)
+    assert float(losses["loss_part"]) > 0 and float(losses["loss_state"]) > 0
+    (losses["loss_part"] + losses["loss_state"]).backward()
+    assert float(model.roi_heads.crop_head.part.weight.grad.abs().sum()) > 0
+    plain = light_model(crop_head=True, state_on="uncommon").train()
+    plain_losses = plain(images, [dict(t, labels=torch.ones_like(t["labels"])) for t in targets])
+    assert float(plain_losses["loss_part"]) == 0 and float(plain_losses["loss_state"]) == 0
+    # The memory is in the state dict, so a checkpoint carries it.
+    again = light_model(crop_head=True, crop_memory=16, crop_memory_batch=8, crop_rois=2, state_on="uncommon")
+    again.load_state_dict(model.state_dict())
+    torch.testing.assert_close(again.roi_heads.crop_memory.crops, memory.crops)
+    assert int(again.roi_heads.crop_memory.written) == int(memory.written)
+    with pytest.raises(ValueError, match="crop_memory needs"):
+        light_model(crop_memory=4)

@@ -38,6 +38,8 @@ model:
   crop_size: 64
   crop_context: 0.1
   crop_rois: 0                  # extra jittered RoIs of each uncommon car for the crop head only
+  crop_memory: 0                # its last N crops of uncommon cars, kept (0: none) ...
+  crop_memory_batch: 64         # ... of which this many train it again each step
   min_size: 800
   max_size: 1333
   # off | bf16 | auto: the backbone, the RPN's conv and the RoI heads in bfloat16 (auto: where the device

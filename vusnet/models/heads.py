@@ -69,6 +69,7 @@ def part_mask_loss(
     matched_idxs: list[Tensor],
     uncommon_label: int,
     pos_weight: float,
+    extra: tuple[Tensor, Tensor] | None = None,
 ) -> Tensor:
     """L_part: per-pixel sigmoid cross-entropy of the class-agnostic part channel (the paper, Sec.
     "Dynamic Part Segmentation"), on positive RoIs matched to an uncommon-state car only.
@@ -79,23 +80,42 @@ def part_mask_loss(
         gt_part_masks: per image (N_i, H, W) uint8 ground-truth part masks (resized image).
         gt_labels: per image (N_i,) int64 GT labels; matched_idxs: per image (P_i,) GT index of each RoI.
         pos_weight: weight of positive pixels in the BCE (the authors' code uses 10; 1 = plain average).
+        extra: (n, M, M) logits and targets of more uncommon cars' RoIs that join the mean (the crop
+            head's recalled crops, :class:`CropMemory`).
 
     Returns:
         scalar; ``0 * part_logits.sum()`` (keeps the graph) when no RoI matches an uncommon car.
     """
-    m = part_logits.shape[-1]
+    keep, target = part_targets(
+        proposals, gt_part_masks, gt_labels, matched_idxs, uncommon_label, part_logits.shape[-1]
+    )
+    logits = part_logits[keep]
+    if extra is not None:
+        logits = torch.cat([logits, extra[0].to(logits.dtype)])
+        target = extra[1].to(logits.dtype) if target is None else torch.cat([target, extra[1].to(target.dtype)])
+    if target is None or len(logits) == 0:
+        return part_logits.sum() * 0
+    weight = torch.as_tensor(pos_weight, dtype=logits.dtype, device=logits.device)
+    return F.binary_cross_entropy_with_logits(logits, target.to(logits.dtype), pos_weight=weight)
+
+
+def part_targets(
+    proposals: list[Tensor],
+    gt_part_masks: list[Tensor],
+    gt_labels: list[Tensor],
+    matched_idxs: list[Tensor],
+    uncommon_label: int,
+    resolution: int,
+) -> tuple[Tensor, Tensor | None]:
+    """L_part's targets: which RoIs count (P,) bool (matched to an uncommon car) and their GT part masks
+    projected on the RoIs, (n, resolution, resolution) float in [0, 1] (None when no RoI counts)."""
     targets, keep_all = [], []
     for props, parts, labels, idx in zip(proposals, gt_part_masks, gt_labels, matched_idxs, strict=True):
         keep = labels[idx] == uncommon_label
         keep_all.append(keep)
         if keep.any():
-            targets.append(project_masks_on_boxes(parts, props[keep], idx[keep], m))
-    keep = torch.cat(keep_all)
-    if not targets:
-        return part_logits.sum() * 0
-    target = torch.cat(targets, dim=0)
-    weight = torch.as_tensor(pos_weight, dtype=part_logits.dtype, device=part_logits.device)
-    return F.binary_cross_entropy_with_logits(part_logits[keep], target, pos_weight=weight)
+            targets.append(project_masks_on_boxes(parts, props[keep], idx[keep], resolution))
+    return torch.cat(keep_all), (torch.cat(targets, dim=0) if targets else None)
 
 
 def state_loss(state_logits: Tensor, gt_states: Tensor, mask: Tensor | None = None, pos_weight: float = 1.0) -> Tensor:
@@ -204,9 +224,9 @@ class CropPartStateHead(nn.Module):
     (64 hidden units) on the encoder's global average pool and, with the part output, the decoder's
     features averaged under the predicted part mask: where the part is says which item it is.
 
-    ``forward(images, boxes)``: images (B, 3, H, W), the normalised batch the backbone reads; boxes per
-    image (P_i, 4) xyxy in its pixels. Returns part logits (P, resolution, resolution) (None without
-    ``part``) and state logits (P, num_states) (None without ``num_states``).
+    ``head(head.crops(images, boxes))``: images (B, 3, H, W), the normalised batch the backbone reads;
+    boxes per image (P_i, 4) xyxy in its pixels. Returns part logits (P, resolution, resolution) (None
+    without ``part``) and state logits (P, num_states) (None without ``num_states``).
     """
 
     def __init__(
@@ -247,8 +267,9 @@ class CropPartStateHead(nn.Module):
             grown.append(b + wh * self.context * b.new_tensor([-1.0, -1.0, 1.0, 1.0]))
         return roi_align(images, grown, self.crop_size, spatial_scale=1.0, sampling_ratio=2)
 
-    def forward(self, images: Tensor, boxes: list[Tensor]) -> tuple[Tensor | None, Tensor | None]:
-        x = self.crops(images, boxes)
+    def forward(self, x: Tensor) -> tuple[Tensor | None, Tensor | None]:
+        """Part logits (P, resolution, resolution) and state logits (P, S) of crops made by :meth:`crops`
+        (``head(head.crops(images, boxes))``; the crops are what :class:`CropMemory` keeps)."""
         skips = []
         for stage in self.enc:
             x = stage(x)
@@ -276,3 +297,50 @@ class CropPartStateHead(nn.Module):
         # aligned: cell j of the crop's grid spans [j, j + 1), so the box is exactly [lo, s - lo] of it (the
         # crop and torchvision's mask targets share RoIAlign's unaligned half-pixel offset in the image).
         return roi_align(logits, rois, self.resolution, spatial_scale=1.0, sampling_ratio=2, aligned=True)[:, 0]
+
+
+class CropMemory(nn.Module):
+    """The last ``size`` crops of uncommon cars the crop head trained on, with their part targets and
+    states (``model.crop_memory``), so that each training step of the crop head also sees cars of earlier
+    steps, drawn at random.
+
+    The crop head reads the image, not the backbone's features, so a stored crop is as good an input
+    later as when it was made. The memory is a ring of persistent buffers (float16 crops, 2 MB per 100
+    crops of 64 px): checkpoints carry it, and a resumed fit continues with it.
+    """
+
+    def __init__(self, size: int, crop_size: int, resolution: int, num_states: int):
+        super().__init__()
+        if size < 1:
+            raise ValueError(f"model.crop_memory: expected >= 1 crops (0: no memory), got {size}")
+        self.register_buffer("crops", torch.zeros(size, 3, crop_size, crop_size, dtype=torch.float16))
+        self.register_buffer("parts", torch.zeros(size, resolution, resolution, dtype=torch.float16))
+        self.register_buffer("states", torch.zeros(size, max(num_states, 1), dtype=torch.uint8))
+        self.register_buffer("written", torch.zeros((), dtype=torch.int64))
+
+    @property
+    def size(self) -> int:
+        return len(self.crops)
+
+    def sample(self, k: int) -> tuple[Tensor, Tensor, Tensor] | None:
+        """Up to ``k`` stored entries drawn at random (torch's global generator), without repeats, as
+        float32 crops, parts and states; None while the memory is empty."""
+        filled = min(int(self.written), self.size)
+        if filled == 0 or k <= 0:
+            return None
+        pick = torch.randperm(filled)[:k].to(self.crops.device)
+        return self.crops[pick].float(), self.parts[pick].float(), self.states[pick].float()
+
+    @torch.no_grad()
+    def add(self, crops: Tensor, parts: Tensor, states: Tensor) -> None:
+        """Store (n, 3, s, s) crops with their (n, M, M) part targets and (n, S) states, overwriting the
+        oldest entries."""
+        n = min(len(crops), self.size)
+        if n == 0:
+            return
+        crops, parts, states = crops[-n:], parts[-n:], states[-n:]
+        slots = (int(self.written) + torch.arange(n, device=self.crops.device)) % self.size
+        self.crops[slots] = crops.detach().to(self.crops.dtype)
+        self.parts[slots] = parts.detach().to(self.parts.dtype)
+        self.states[slots] = states.detach().round().to(self.states.dtype)
+        self.written += n

@@ -24,17 +24,26 @@ from torchvision.models.detection.roi_heads import (
 )
 
 from vusnet.models.heads import (
+    CropMemory,
     CropPartStateHead,
     balanced_subset,
     gather_per_roi,
     jittered_copies,
     part_mask_loss,
+    part_targets,
     state_loss,
 )
 
 #: Key of the network's normalised input batch in the features dict the RoI heads get when a
 #: :class:`~vusnet.models.heads.CropPartStateHead` reads it (the RoI poolers read only the FPN levels).
 IMAGE_KEY = "image"
+
+
+def _input_batch(features: dict[str, Tensor]) -> Tensor:
+    """The network's normalised input batch in the features dict (what a crop head reads)."""
+    if IMAGE_KEY not in features:
+        raise KeyError(f"VUSRoIHeads: the crop head needs the input batch as features[{IMAGE_KEY!r}]")
+    return features[IMAGE_KEY]
 
 
 class VUSRoIHeads(RoIHeads):
@@ -54,6 +63,10 @@ class VUSRoIHeads(RoIHeads):
             crop head only (jittered copies as for ``uncommon_rois``; the crop head is cheap, the FPN mask
             branch is not). The crop head trains on these and on the multi-task RoIs its losses use (with
             ``state_on=uncommon``, those matched to uncommon cars only).
+        crop_memory, crop_memory_batch: with a crop head, the last ``crop_memory`` crops of uncommon cars
+            it trained on are kept (:class:`~vusnet.models.heads.CropMemory`, in the checkpoints), and
+            each step it also trains on ``crop_memory_batch`` of them drawn at random: cars of earlier
+            steps, as a batch of many cars would hold. 0: no memory.
         state_on: ``all`` (every positive RoI; common cars learn the all-zero vector) or ``uncommon``.
         part_pos_weight: positive-pixel weight of L_part.
         uncommon_rois: extra RoIs of every uncommon-state GT car in the multi-task (mask) branch: the GT box
@@ -93,6 +106,8 @@ class VUSRoIHeads(RoIHeads):
         state_roi_pool: nn.Module | None = None,
         crop_head: CropPartStateHead | None = None,
         crop_rois: int = 0,
+        crop_memory: int = 0,
+        crop_memory_batch: int = 64,
         state_on: str = "all",
         part_pos_weight: float = 10.0,
         uncommon_rois: int = 0,
@@ -135,6 +150,15 @@ class VUSRoIHeads(RoIHeads):
         if crop_rois < 0:
             raise ValueError(f"model.crop_rois: expected >= 0, got {crop_rois}")
         self.crop_rois = int(crop_rois)
+        self.crop_memory: CropMemory | None = None
+        if crop_memory:
+            if crop_head is None or crop_head.part is None:
+                raise ValueError("model.crop_memory needs model.crop_head with the part mask (model.part_head)")
+            if crop_memory_batch < 1:
+                raise ValueError(f"model.crop_memory_batch: expected >= 1, got {crop_memory_batch}")
+            states = 0 if crop_head.state is None else crop_head.state[-1].out_features
+            self.crop_memory = CropMemory(crop_memory, crop_head.crop_size, crop_head.resolution, states)
+        self.crop_memory_batch = int(crop_memory_batch)
         if mask_rois_per_image < 0:
             raise ValueError(f"model.mask_rois_per_image: expected >= 0 (0: every positive), got {mask_rois_per_image}")
         self.mask_rois_per_image = int(mask_rois_per_image)
@@ -165,9 +189,7 @@ class VUSRoIHeads(RoIHeads):
         """Part logits (P, M, M) and state logits (P, S) of the multi-task RoIs (None where the heads have
         no such output): from the crop head, or the mask predictor's extra channel and the state head."""
         if self.crop_head is not None:
-            if IMAGE_KEY not in features:
-                raise KeyError(f"VUSRoIHeads: the crop head needs the input batch as features[{IMAGE_KEY!r}]")
-            return self.crop_head(features[IMAGE_KEY], rois)
+            return self.crop_head(self.crop_head.crops(_input_batch(features), rois))
         part = mask_logits[:, self.num_classes] if self.part_head else None
         if self.state_head is None:
             return part, None
@@ -212,18 +234,25 @@ class VUSRoIHeads(RoIHeads):
             mask_logits[:, : self.num_classes], pos_props, [t["masks"] for t in targets], gt_labels, pos_idx
         )
         multi_props, multi_idx = pos_props, pos_idx
+        recalled = crops = None
         if self.crop_head is not None:
             multi_props, multi_idx = self._crop_training_rois(pos_props, pos_idx, targets, image_shapes)
-        part_logits, logits = self._part_state_logits(features, multi_props, image_shapes, mask_features, mask_logits)
+            part_logits, logits, crops, recalled = self._crop_training_logits(features, multi_props)
+        else:
+            part_logits, logits = self._part_state_logits(
+                features, multi_props, image_shapes, mask_features, mask_logits
+            )
+        gt_parts = [t["part_masks"] for t in targets] if part_logits is not None else None
         if part_logits is not None:
             losses["loss_part"] = part_mask_loss(
                 part_logits,
                 multi_props,
-                [t["part_masks"] for t in targets],
+                gt_parts,
                 gt_labels,
                 multi_idx,
                 self.uncommon_label,
                 self.part_pos_weight,
+                extra=None if recalled is None else (recalled["part_logits"], recalled["parts"]),
             )
             if self.part_loss_weight != 1.0:
                 losses["loss_part"] = losses["loss_part"] * self.part_loss_weight
@@ -234,13 +263,53 @@ class VUSRoIHeads(RoIHeads):
                 keep = gather_per_roi(gt_labels, multi_idx) == self.uncommon_label
             elif self.person_label is not None:
                 keep = gather_per_roi(gt_labels, multi_idx) != self.person_label
+            if recalled is not None and recalled["state_logits"] is not None:
+                keep = torch.ones(len(logits), dtype=torch.bool, device=logits.device) if keep is None else keep
+                logits = torch.cat([logits, recalled["state_logits"]])
+                gt_states = torch.cat([gt_states, recalled["states"].to(gt_states.dtype)])
+                keep = torch.cat([keep, torch.ones(len(recalled["states"]), dtype=torch.bool, device=keep.device)])
             losses["loss_state"] = state_loss(logits, gt_states, keep, pos_weight=self.state_pos_weight)
             if self.state_loss_weight != 1.0:
                 losses["loss_state"] = losses["loss_state"] * self.state_loss_weight
         if self.has_keypoint():
             kp_loss = self._keypoint_loss(features, proposals, labels, matched_idxs, image_shapes, targets)
             losses["loss_keypoint"] = kp_loss
+        if self.crop_memory is not None and crops is not None and gt_parts is not None:
+            self._remember(crops, multi_props, multi_idx, gt_parts, gt_labels, targets)
         return losses
+
+    def _crop_training_logits(self, features, rois: list[Tensor]):
+        """The crop head on its training RoIs and, with a memory, on ``crop_memory_batch`` recalled crops
+        in the same pass: ``(part_logits, state_logits, crops, recalled)``, where ``recalled`` (None without
+        a memory or while it is empty) holds the recalled entries' logits and targets."""
+        crops = self.crop_head.crops(_input_batch(features), rois)
+        memory = None if self.crop_memory is None else self.crop_memory.sample(self.crop_memory_batch)
+        if memory is None:
+            part, states = self.crop_head(crops)
+            return part, states, crops, None
+        n = len(crops)
+        part, states = self.crop_head(torch.cat([crops, memory[0].to(crops.dtype)]))
+        recalled = {
+            "part_logits": part[n:],
+            "parts": memory[1],
+            "state_logits": None if states is None else states[n:],
+            "states": memory[2],
+        }
+        return part[:n], None if states is None else states[:n], crops, recalled
+
+    @torch.no_grad()
+    def _remember(self, crops, rois, matched_idxs, gt_parts, gt_labels, targets) -> None:
+        """Store this step's crops of uncommon cars with their part targets and states."""
+        keep, parts = part_targets(
+            rois, gt_parts, gt_labels, matched_idxs, self.uncommon_label, self.crop_head.resolution
+        )
+        if parts is None:
+            return
+        if self.crop_head.state is not None:
+            states = gather_per_roi([t["states"] for t in targets], matched_idxs)[keep]
+        else:
+            states = parts.new_zeros(len(parts), 1)
+        self.crop_memory.add(crops[keep], parts, states)
 
     def _crop_training_rois(self, pos_props, pos_idx, targets, image_shapes) -> tuple[list[Tensor], list[Tensor]]:
         """The crop head's training RoIs per image and their GT indices: the multi-task RoIs its losses

@@ -93,7 +93,9 @@ class VUSMaskRCNN(GeneralizedRCNN):
             ``crop_context`` on each side, resampled to ``crop_size`` pixels, ``crop_width`` channels in
             its first stage), not from the FPN features of the mask branch; ``state_head`` then only says
             whether there is a state vector (``none``: no). ``crop_rois``: extra jittered training RoIs of
-            each uncommon-state GT car for the crop head only (``VUSRoIHeads``). Off: the paper's heads.
+            each uncommon-state GT car for the crop head only; ``crop_memory`` / ``crop_memory_batch``: the
+            crop head also trains on that many of its last crops of uncommon cars, kept in the network's
+            buffers (``VUSRoIHeads``). Off: the paper's heads.
         person_head: also detect people: the person class (``CATEGORY_PERSON``, 3; ``num_classes`` grows to
             at least 4 and ``keep_labels`` gains it) and a COCO keypoint branch (torchvision's
             ``KeypointRCNNHeads`` + ``KeypointRCNNPredictor`` on 14x14 RoIAlign, ``keypointrcnn_loss``,
@@ -151,6 +153,8 @@ class VUSMaskRCNN(GeneralizedRCNN):
         crop_size: int = 64,
         crop_context: float = 0.1,
         crop_rois: int = 0,
+        crop_memory: int = 0,
+        crop_memory_batch: int = 64,
         uncommon_label: int = CATEGORY_CAR_UNCOMMON,
         min_size: int = 800,
         max_size: int = 1333,
@@ -235,6 +239,8 @@ class VUSMaskRCNN(GeneralizedRCNN):
             state_roi_pool=state_pool,
             crop_head=crop,
             crop_rois=crop_rois,
+            crop_memory=crop_memory,
+            crop_memory_batch=crop_memory_batch,
             state_on=state_on,
             part_pos_weight=part_pos_weight,
             uncommon_rois=uncommon_rois,
