@@ -214,10 +214,10 @@ def test_uncommon_rois_reach_the_part_and_state_heads(monkeypatch):
     seen = {}
     part_original, state_original = roi_heads_module.part_mask_loss, roi_heads_module.state_loss
 
-    def recording_part_loss(logits, proposals, gt_parts, gt_labels, matched_idxs, *args):
+    def recording_part_loss(logits, proposals, gt_parts, gt_labels, matched_idxs, *args, **kw):
         seen["props"] = [p.detach().clone() for p in proposals]
         seen["idx"] = [i.clone() for i in matched_idxs]
-        return part_original(logits, proposals, gt_parts, gt_labels, matched_idxs, *args)
+        return part_original(logits, proposals, gt_parts, gt_labels, matched_idxs, *args, **kw)
 
     def recording_state_loss(logits, gt_states, mask=None, **kw):
         seen["gt_states"] = gt_states.clone()
