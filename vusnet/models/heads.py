@@ -70,6 +70,7 @@ def part_mask_loss(
     uncommon_label: int,
     pos_weight: float,
     extra: tuple[Tensor, Tensor] | None = None,
+    prepared: tuple[Tensor, Tensor | None] | None = None,
 ) -> Tensor:
     """L_part: per-pixel sigmoid cross-entropy of the class-agnostic part channel (the paper, Sec.
     "Dynamic Part Segmentation"), on positive RoIs matched to an uncommon-state car only.
@@ -82,13 +83,13 @@ def part_mask_loss(
         pos_weight: weight of positive pixels in the BCE (the authors' code uses 10; 1 = plain average).
         extra: (n, M, M) logits and targets of more uncommon cars' RoIs that join the mean (the crop
             head's recalled crops, :class:`CropMemory`).
+        prepared: what :func:`part_targets` returns for these arguments, when the caller already has it.
 
     Returns:
         scalar; ``0 * part_logits.sum()`` (keeps the graph) when no RoI matches an uncommon car.
     """
-    keep, target = part_targets(
-        proposals, gt_part_masks, gt_labels, matched_idxs, uncommon_label, part_logits.shape[-1]
-    )
+    m = part_logits.shape[-1]
+    keep, target = prepared or part_targets(proposals, gt_part_masks, gt_labels, matched_idxs, uncommon_label, m)
     logits = part_logits[keep]
     if extra is not None:
         logits = torch.cat([logits, extra[0].to(logits.dtype)])

@@ -243,6 +243,11 @@ class VUSRoIHeads(RoIHeads):
                 features, multi_props, image_shapes, mask_features, mask_logits
             )
         gt_parts = [t["part_masks"] for t in targets] if part_logits is not None else None
+        prepared = None  # the crop RoIs' part targets, computed once for L_part and the memory
+        if self.crop_memory is not None and gt_parts is not None:
+            prepared = part_targets(
+                multi_props, gt_parts, gt_labels, multi_idx, self.uncommon_label, self.crop_head.resolution
+            )
         if part_logits is not None:
             losses["loss_part"] = part_mask_loss(
                 part_logits,
@@ -253,6 +258,7 @@ class VUSRoIHeads(RoIHeads):
                 self.uncommon_label,
                 self.part_pos_weight,
                 extra=None if recalled is None else (recalled["part_logits"], recalled["parts"]),
+                prepared=prepared,
             )
             if self.part_loss_weight != 1.0:
                 losses["loss_part"] = losses["loss_part"] * self.part_loss_weight
@@ -274,8 +280,8 @@ class VUSRoIHeads(RoIHeads):
         if self.has_keypoint():
             kp_loss = self._keypoint_loss(features, proposals, labels, matched_idxs, image_shapes, targets)
             losses["loss_keypoint"] = kp_loss
-        if self.crop_memory is not None and crops is not None and gt_parts is not None:
-            self._remember(crops, multi_props, multi_idx, gt_parts, gt_labels, targets)
+        if prepared is not None and crops is not None:
+            self._remember(crops, prepared, multi_idx, targets)
         return losses
 
     def _crop_training_logits(self, features, rois: list[Tensor]):
@@ -298,11 +304,10 @@ class VUSRoIHeads(RoIHeads):
         return part[:n], None if states is None else states[:n], crops, recalled
 
     @torch.no_grad()
-    def _remember(self, crops, rois, matched_idxs, gt_parts, gt_labels, targets) -> None:
-        """Store this step's crops of uncommon cars with their part targets and states."""
-        keep, parts = part_targets(
-            rois, gt_parts, gt_labels, matched_idxs, self.uncommon_label, self.crop_head.resolution
-        )
+    def _remember(self, crops: Tensor, prepared, matched_idxs: list[Tensor], targets) -> None:
+        """Store this step's crops of uncommon cars with their part targets (``prepared``, from
+        :func:`~vusnet.models.heads.part_targets`) and states."""
+        keep, parts = prepared
         if parts is None:
             return
         if self.crop_head.state is not None:
