@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +14,53 @@ import pytest
 from vusnet.paths import SHARED_DIR
 
 APOLLO_SHARED = SHARED_DIR / "apollocar3d"
+# Free disk the end-to-end tests need under pytest's base folder: at their peak they hold about 3 GB of
+# checkpoints, worlds and logs there. Below it a full disk fails them one after another and can abort the
+# process (a checkpoint or a traced network that cannot be written), hiding what went wrong.
+MIN_FREE_GB = float(os.environ.get("VUSNET_TEST_MIN_FREE_GB", "4"))
+
+
+def _basetemp(config) -> Path:
+    given = config.option.basetemp
+    return Path(given).parent if given else Path(tempfile.gettempdir())
+
+
+def _free_gb(path: Path) -> float:
+    path = next((p for p in (path, *path.parents) if p.exists()), path)
+    return shutil.disk_usage(path).free / 2**30
+
+
+def pytest_report_header(config) -> str:
+    base = _basetemp(config)
+    return f"free disk: {_free_gb(base):.1f} GB under {base}, {_free_gb(Path(config.rootpath)):.1f} GB under the repo"
+
+
+def pytest_collection_finish(session) -> None:
+    """Stop before the end-to-end tests when the disk cannot hold what they write, saying so."""
+    if not any(item.get_closest_marker("slow") for item in session.items):
+        return
+    base = _basetemp(session.config)
+    free = _free_gb(base)
+    if free < MIN_FREE_GB:
+        pytest.exit(
+            f"only {free:.1f} GB free under {base}; the end-to-end (slow) tests write up to about 3 GB there and "
+            f"need {MIN_FREE_GB:g} GB free. Free some space, point --basetemp elsewhere, or run -m 'not slow' "
+            "(VUSNET_TEST_MIN_FREE_GB sets the limit).",
+            returncode=pytest.ExitCode.USAGE_ERROR,
+        )
+
+
+def pytest_runtest_logreport(report) -> None:
+    """Print a failure's traceback when it happens, not only in the summary at the end: a later test that
+    takes the process down (a C library's abort) would otherwise take every earlier failure's reason along."""
+    if not report.failed:
+        return
+    import sys
+
+    text = report.longreprtext.splitlines()
+    lines = [f"\n--- {report.nodeid} failed ({report.when}) ---", *text[-60:]]
+    sys.stderr.write("\n".join(lines) + "\n")
+    sys.stderr.flush()
 
 
 def _need_shared() -> Path:
