@@ -95,3 +95,18 @@ def test_bad_format_and_image_are_refused(checkpoint, tmp_path):
         run_export(_cfg(ckpt_path=checkpoint, format="tflite"))
     with pytest.raises(ValueError, match=r"example image: expected \(3, H, W\)"):
         export(torch.nn.Identity(), torch.rand(1, 3, 8, 8), tmp_path / "x.pt", "torchscript")
+
+
+def test_full_disk_keeps_the_previous_file_and_says_so(checkpoint, tmp_path):
+    """torch's own writers abort the process on a full disk and leave a truncated file; the export is
+    serialised in memory and written by the atomic helper instead."""
+    from tests.faults import fill, small_disk
+
+    with small_disk(tmp_path, "4m") as disk:
+        out = disk / "model.torchscript"
+        out.write_bytes(b"previous export")
+        fill(disk, leave=0)
+        with pytest.raises(SystemExit, match=rf"{out}: no space left on device: the write needs at least"):
+            run_export(_cfg(ckpt_path=checkpoint, format="torchscript", out=out, check=False))
+        assert out.read_bytes() == b"previous export"
+        assert sorted(p.name for p in disk.iterdir()) == ["filler.bin", "model.torchscript"]

@@ -19,11 +19,14 @@ the file as ``vusnet.json``). Export with the size you will run (resize images t
 
 from __future__ import annotations
 
+import io
 import json
 from pathlib import Path
 
 import torch
 from torch import Tensor, nn
+
+from augment.io import write_bytes
 
 #: Output names, in the order the exported graph returns those present.
 OUTPUTS = ("boxes", "labels", "scores", "masks", "part_masks", "states", "keypoints", "keypoints_scores")
@@ -75,24 +78,27 @@ def export(model: nn.Module, image: Tensor, out: str | Path, fmt: str, opset: in
     names = output_names(model, image)
     net = InferenceNetwork(model, names).eval()
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    # Serialised in memory, then written by the atomic helper: torch's own writers abort the process on a
+    # full disk and leave a truncated file.
+    buffer = io.BytesIO()
     with torch.no_grad():
         if fmt == "torchscript":
             traced = torch.jit.trace(net, (image,), check_trace=False)
             meta = {"input_shape": list(image.shape), "outputs": list(names)}
-            torch.jit.save(traced, str(out), _extra_files={"vusnet.json": json.dumps(meta)})
+            torch.jit.save(traced, buffer, _extra_files={"vusnet.json": json.dumps(meta)})
         else:
             dynamic = {n: {0: "detections"} for n in names}
             torch.onnx.export(
                 net,
                 (image,),
-                str(out),
+                buffer,
                 dynamo=False,
                 opset_version=opset,
                 input_names=["image"],
                 output_names=list(names),
                 dynamic_axes=dynamic,
             )
+    write_bytes(out, buffer.getbuffer())
     return out, names
 
 

@@ -45,6 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
+from augment.io import atomic_open
 from augment.paths import cache_dir
 
 #: Body regions of ``vertex_region`` / ``uv_region`` (index = value).
@@ -253,31 +254,30 @@ def build_asset(
     uv_region = _uv_region_atlas(uv, face_uv, face_region, UV_ATLAS_SIZE)
 
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp.npz")
-    np.savez_compressed(
-        tmp,
-        version=np.int32(ASSET_VERSION),
-        source=np.str_(f"anny {anny.__version__}"),
-        rest_vertices=mean[:V].astype(np.float32),
-        bone_heads=mean[V:].astype(np.float32),
-        shape_basis=basis.astype(np.float32),
-        shape_std=std.astype(np.float32),
-        bone_parents=parents,
-        bone_labels=np.array(labels),
-        faces=faces,
-        uv=uv,
-        face_uv=face_uv,
-        skin_indices=skin_i.astype(np.int16),
-        skin_weights=skin_w.astype(np.float32),
-        keypoint_ptr=ptr,
-        keypoint_index=kp_index,
-        keypoint_weight=kp_weight,
-        keypoint_labels=np.array(regressor.labels[:17]),
-        vertex_region=vertex_region,
-        uv_region=uv_region,
-        build_key=np.str_(_build_key(samples, components, top_k, seed)),
-    )
-    os.replace(tmp, out)
+    with atomic_open(out, "wb") as fh:
+        np.savez_compressed(
+            fh,
+            version=np.int32(ASSET_VERSION),
+            source=np.str_(f"anny {anny.__version__}"),
+            rest_vertices=mean[:V].astype(np.float32),
+            bone_heads=mean[V:].astype(np.float32),
+            shape_basis=basis.astype(np.float32),
+            shape_std=std.astype(np.float32),
+            bone_parents=parents,
+            bone_labels=np.array(labels),
+            faces=faces,
+            uv=uv,
+            face_uv=face_uv,
+            skin_indices=skin_i.astype(np.int16),
+            skin_weights=skin_w.astype(np.float32),
+            keypoint_ptr=ptr,
+            keypoint_index=kp_index,
+            keypoint_weight=kp_weight,
+            keypoint_labels=np.array(regressor.labels[:17]),
+            vertex_region=vertex_region,
+            uv_region=uv_region,
+            build_key=np.str_(_build_key(samples, components, top_k, seed)),
+        )
     lic = out.with_name(out.name + ".licenses")
     lic.mkdir(exist_ok=True)
     for f in LICENSE_DIR.iterdir():

@@ -36,7 +36,6 @@ atlas is exact even though the charts within a band overlap.
 from __future__ import annotations
 
 import hashlib
-import os
 import pickle
 import time
 from pathlib import Path
@@ -52,6 +51,7 @@ from augment.human.asset import (
     _uv_region_atlas,
     default_asset_path,
 )
+from augment.io import atomic_open
 
 #: SMPL-X's 55 joints in the model's order (the ``smplx`` package's ``JOINT_NAMES[:55]``).
 SMPLX_JOINTS: tuple[str, ...] = (
@@ -489,32 +489,31 @@ def build_smplx_asset(
 
     sha = _sha1(model_path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp.npz")
-    np.savez_compressed(
-        tmp,
-        version=np.int32(ASSET_VERSION),
-        source=np.str_(f"smplx {model_path.name} sha1={sha}"),
-        rest_vertices=v.astype(np.float32),
-        bone_heads=heads.astype(np.float32),
-        shape_basis=basis.astype(np.float32),
-        shape_std=np.ones(S, dtype=np.float32),
-        bone_parents=parents.astype(np.int16),
-        bone_labels=np.array(labels),
-        source_joint_names=np.array(SMPLX_JOINTS),
-        faces=faces,
-        uv=uv,
-        face_uv=face_uv,
-        skin_indices=order.astype(np.int16),
-        skin_weights=skin_w.astype(np.float32),
-        keypoint_ptr=kp_ptr,
-        keypoint_index=kp_index,
-        keypoint_weight=kp_weight,
-        keypoint_labels=np.array(COCO_KEYPOINTS),
-        vertex_region=vertex_region,
-        uv_region=uv_region,
-        build_key=np.str_(_build_key(sha, int(components), int(top_k))),
-    )
-    os.replace(tmp, out)
+    with atomic_open(out, "wb") as fh:
+        np.savez_compressed(
+            fh,
+            version=np.int32(ASSET_VERSION),
+            source=np.str_(f"smplx {model_path.name} sha1={sha}"),
+            rest_vertices=v.astype(np.float32),
+            bone_heads=heads.astype(np.float32),
+            shape_basis=basis.astype(np.float32),
+            shape_std=np.ones(S, dtype=np.float32),
+            bone_parents=parents.astype(np.int16),
+            bone_labels=np.array(labels),
+            source_joint_names=np.array(SMPLX_JOINTS),
+            faces=faces,
+            uv=uv,
+            face_uv=face_uv,
+            skin_indices=order.astype(np.int16),
+            skin_weights=skin_w.astype(np.float32),
+            keypoint_ptr=kp_ptr,
+            keypoint_index=kp_index,
+            keypoint_weight=kp_weight,
+            keypoint_labels=np.array(COCO_KEYPOINTS),
+            vertex_region=vertex_region,
+            uv_region=uv_region,
+            build_key=np.str_(_build_key(sha, int(components), int(top_k))),
+        )
     if verbose:
         stature = np.ptp(v[:, 1])
         print(

@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from augment.camera import APOLLO_CAMERA_5, APOLLO_IMAGE_SIZE, pose_to_rt, scale_intrinsics
+from augment.io import write_image
 from augment.parts import load_parts
 from augment.raster import rasterize
 from augment.shading import EnvMap, linear_to_srgb, shade
@@ -191,5 +192,5 @@ def write_preview(previews, path: Path) -> None:
     if len(tiles) >= 4:
         grid = np.concatenate([grid, np.concatenate(tiles[2:4], axis=1)], axis=0)
     path.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(path), cv2.cvtColor(grid, cv2.COLOR_RGB2BGR))
+    write_image(path, grid)
     print(f"wrote {path}")

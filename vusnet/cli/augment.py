@@ -18,6 +18,7 @@ import hydra
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
+from augment.io import write_image
 from vusnet.paths import CONF_DIR
 
 log = logging.getLogger(__name__)
@@ -121,7 +122,7 @@ def preview(cfg: DictConfig) -> Path:
     grid = np.concatenate(rows, axis=0)
     out = Path(p.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(out), cv2.cvtColor(grid, cv2.COLOR_RGB2BGR))
+    write_image(out, grid)
     log.info("wrote %s", out)
     print(f"wrote {out}")
     return out

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
 import json
 import math
 import statistics
@@ -36,7 +37,7 @@ from pathlib import Path
 
 import yaml
 
-from augment.io import atomic_open
+from augment.io import atomic_open, write_bytes
 
 _MAP_COLUMNS = [
     ("Detection", "test/bbox_map"),
@@ -430,7 +431,9 @@ def plot(runs: list[Run], columns, table: str, path: Path) -> None:
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format=Path(path).suffix.lstrip(".") or "png", dpi=110)
+    write_bytes(path, buffer.getbuffer())
     plt.close(fig)
 
 

@@ -39,6 +39,7 @@ def example_image(image: str | None, size, model: torch.nn.Module, seed: int) ->
 
 
 def run_export(cfg: DictConfig) -> Path:
+    from augment.io import DiskFullError
     from vusnet.checkpoints import load_module
     from vusnet.export import FORMATS, compare, export
     from vusnet.lit import VUSLitModule
@@ -56,7 +57,10 @@ def run_export(cfg: DictConfig) -> Path:
         model.set_mixed_precision("off")  # the exported graphs compute in float32, whatever the fit used
     image = example_image(cfg.image, cfg.image_size, model, int(cfg.seed))
     out = Path(cfg.out) if cfg.out else Path(cfg.paths.output_root) / "export" / f"model{SUFFIX[fmt]}"
-    path, names = export(model, image, out, fmt, opset=int(cfg.opset))
+    try:
+        path, names = export(model, image, out, fmt, opset=int(cfg.opset))
+    except DiskFullError as e:  # the file keeps its previous content, if any
+        raise SystemExit(str(e)) from e
     print(f"wrote {path} ({fmt}; input image (3, H, W) float in [0, 1]; outputs {', '.join(names)})")
     if cfg.check:
         diffs = compare(model, path, fmt, image, names)

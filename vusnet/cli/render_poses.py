@@ -19,6 +19,7 @@ import numpy as np
 from omegaconf import DictConfig
 
 from augment import camera as cam
+from augment.io import write_image
 from augment.raster import Raster, rasterize
 from datamodules.apollo_models import APOLLO_CAR_MODELS
 from datamodules.apollocar3d import load_car_model, load_car_poses
@@ -108,7 +109,7 @@ def render_poses(
     sheet = np.concatenate([np.concatenate(tiles[i : i + 2], axis=1) for i in range(0, len(tiles), 2)], axis=0)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(out), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
+    write_image(out, sheet)
     print(f"wrote {out} ({len(files)} real pose files; * = stand-in model of the same type)")
     return out
 
