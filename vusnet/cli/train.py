@@ -36,7 +36,7 @@ import hydra
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
-from augment.io import write_json
+from augment.io import write_json, write_text
 from vusnet.cli.extras import instantiate_loggers, print_config
 from vusnet.config_checks import check_train_config
 from vusnet.paths import CONF_DIR
@@ -292,7 +292,7 @@ def _record_resumed_overrides() -> None:
         key = o.split("=", 1)[0].lstrip("+~")
         merged.pop(key, None)
         merged[key] = o
-    OmegaConf.save(OmegaConf.create(list(merged.values())), path)
+    write_text(path, OmegaConf.to_yaml(OmegaConf.create(list(merged.values()))))
 
 
 #: Variables Lightning's DDP launcher sets in this process's environment.
