@@ -3,6 +3,7 @@ transform handles part masks, initialisation from local files."""
 
 from __future__ import annotations
 
+import io
 import warnings
 
 import pytest
@@ -574,8 +575,17 @@ def test_crop_memory_keeps_uncommon_crops_and_trains_on_them_in_later_steps():
     assert float(plain_losses["loss_part"]) == 0 and float(plain_losses["loss_state"]) == 0
     # The memory is in the state dict, so a checkpoint carries it.
     again = light_model(crop_head=True, crop_memory=16, crop_memory_batch=8, crop_rois=2, state_on="uncommon")
-    again.load_state_dict(model.state_dict())
+    buffer = io.BytesIO()
+    torch.save(model.state_dict(), buffer)
+    again.load_state_dict(torch.load(io.BytesIO(buffer.getvalue()), weights_only=True))
     torch.testing.assert_close(again.roi_heads.crop_memory.crops, memory.crops)
     assert int(again.roi_heads.crop_memory.written) == int(memory.written)
+    # Not buffers: DDP would overwrite every rank's memory with rank 0's before each forward pass.
+    ring = {id(getattr(memory, name)) for name in memory.RING}
+    assert not ring & {id(b) for b in model.buffers()}
+    assert memory.to(torch.float64).crops.dtype == torch.float64 and memory.states.dtype == torch.uint8
+    smaller = light_model(crop_head=True, crop_memory=8, crop_rois=2, state_on="uncommon")
+    with pytest.raises(ValueError, match=r"crop memory: the checkpoint's 'crops' is \(16, 3, 64, 64\)"):
+        smaller.load_state_dict(model.state_dict())
     with pytest.raises(ValueError, match="crop_memory needs"):
         light_model(crop_memory=4)

@@ -306,18 +306,43 @@ class CropMemory(nn.Module):
     steps, drawn at random.
 
     The crop head reads the image, not the backbone's features, so a stored crop is as good an input
-    later as when it was made. The memory is a ring of persistent buffers (float16 crops, 2 MB per 100
-    crops of 64 px): checkpoints carry it, and a resumed fit continues with it.
+    later as when it was made. The memory is a ring of tensors (float16 crops, 2 MB per 100 crops of
+    64 px) held as the module's extra state, not as buffers: checkpoints carry it (a dict of tensors, read
+    with ``weights_only``) and a resumed fit continues with it, but DDP, which copies every buffer from
+    rank 0 to the other ranks before each forward pass, leaves each rank its own cars. ``.to()`` and the
+    other moves apply to it as to a buffer.
     """
+
+    RING = ("crops", "parts", "states", "written")
 
     def __init__(self, size: int, crop_size: int, resolution: int, num_states: int):
         super().__init__()
         if size < 1:
             raise ValueError(f"model.crop_memory: expected >= 1 crops (0: no memory), got {size}")
-        self.register_buffer("crops", torch.zeros(size, 3, crop_size, crop_size, dtype=torch.float16))
-        self.register_buffer("parts", torch.zeros(size, resolution, resolution, dtype=torch.float16))
-        self.register_buffer("states", torch.zeros(size, max(num_states, 1), dtype=torch.uint8))
-        self.register_buffer("written", torch.zeros((), dtype=torch.int64))
+        self.crops = torch.zeros(size, 3, crop_size, crop_size, dtype=torch.float16)
+        self.parts = torch.zeros(size, resolution, resolution, dtype=torch.float16)
+        self.states = torch.zeros(size, max(num_states, 1), dtype=torch.uint8)
+        self.written = torch.zeros((), dtype=torch.int64)
+
+    def _apply(self, fn, recurse: bool = True):
+        super()._apply(fn, recurse)
+        for name in self.RING:
+            setattr(self, name, fn(getattr(self, name)))
+        return self
+
+    def get_extra_state(self) -> dict[str, Tensor]:
+        return {name: getattr(self, name) for name in self.RING}
+
+    def set_extra_state(self, state: dict[str, Tensor]) -> None:
+        for name in self.RING:
+            mine, given = getattr(self, name), state.get(name) if isinstance(state, dict) else None
+            if not isinstance(given, Tensor) or given.shape != mine.shape:
+                got = tuple(given.shape) if isinstance(given, Tensor) else type(given).__name__
+                raise ValueError(
+                    f"crop memory: the checkpoint's {name!r} is {got}, this network's {tuple(mine.shape)} "
+                    "(model.crop_memory, crop_size or the state items differ)"
+                )
+            mine.copy_(given)
 
     @property
     def size(self) -> int:
