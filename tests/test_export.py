@@ -110,3 +110,31 @@ def test_full_disk_keeps_the_previous_file_and_says_so(checkpoint, tmp_path):
             run_export(_cfg(ckpt_path=checkpoint, format="torchscript", out=out, check=False))
         assert out.read_bytes() == b"previous export"
         assert sorted(p.name for p in disk.iterdir()) == ["filler.bin", "model.torchscript"]
+
+
+@pytest.mark.slow
+def test_crop_head_network_exports_without_its_training_memory(tmp_path):
+    """The crop head's memory is extra state (a dict in the state dict) that the ONNX tracer cannot read:
+    the export sets it aside, and the network keeps it."""
+    pytest.importorskip("onnxruntime", reason="the export extra (pip install '.[export]') is not installed")
+    torch.manual_seed(0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        lit = VUSLitModule(
+            model={**MODEL, "crop_head": True, "crop_memory": 16, "state_on": "uncommon"},
+            warmup_iters=0,
+            train_image_every_n_steps=0,
+            val_images=0,
+        )
+    model = lit.model.eval()
+    memory = model.roi_heads.crop_memory
+    image = torch.rand(3, 128, 160, generator=torch.Generator().manual_seed(3))
+    other = torch.rand(3, 128, 160, generator=torch.Generator().manual_seed(7))
+    for fmt in ("torchscript", "onnx"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            path, names = export(model, image, tmp_path / f"model.{fmt}", fmt)
+        assert names == ("boxes", "labels", "scores", "masks", "part_masks", "states")
+        diffs = compare(model, path, fmt, other, names)
+        assert max(diffs.values()) < 1e-3, (fmt, diffs)
+        assert model.roi_heads.crop_memory is memory

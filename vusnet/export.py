@@ -19,8 +19,10 @@ the file as ``vusnet.json``). Export with the size you will run (resize images t
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
+from collections.abc import Iterator
 from pathlib import Path
 
 import torch
@@ -78,8 +80,31 @@ def export(model: nn.Module, image: Tensor, out: str | Path, fmt: str, opset: in
     names = output_names(model, image)
     net = InferenceNetwork(model, names).eval()
     out = Path(out)
-    # Serialised in memory, then written by the atomic helper: torch's own writers abort the process on a
-    # full disk and leave a truncated file.
+    with _without_crop_memory(model):
+        data = _serialise(net, image, names, fmt, opset)
+    write_bytes(out, data)
+    return out, names
+
+
+@contextlib.contextmanager
+def _without_crop_memory(model: nn.Module) -> Iterator[None]:
+    """The crop head's memory set aside while tracing: it is training state only, and its extra state (a
+    dict of tensors in the state dict) is not something the ONNX tracer can read."""
+    heads = getattr(model, "roi_heads", None)
+    memory = getattr(heads, "crop_memory", None)
+    if memory is None:
+        yield
+        return
+    heads.crop_memory = None
+    try:
+        yield
+    finally:
+        heads.crop_memory = memory
+
+
+def _serialise(net: nn.Module, image: Tensor, names: tuple[str, ...], fmt: str, opset: int) -> memoryview:
+    """``net`` traced on ``image`` and serialised as ``fmt``, in memory: the caller writes it with the atomic
+    helper, since torch's own writers abort the process on a full disk and leave a truncated file."""
     buffer = io.BytesIO()
     with torch.no_grad():
         if fmt == "torchscript":
@@ -98,8 +123,7 @@ def export(model: nn.Module, image: Tensor, out: str | Path, fmt: str, opset: in
                 output_names=list(names),
                 dynamic_axes=dynamic,
             )
-    write_bytes(out, buffer.getbuffer())
-    return out, names
+    return buffer.getbuffer()
 
 
 def _check_shape(path, expected, image: Tensor) -> None:
