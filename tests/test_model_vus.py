@@ -394,6 +394,19 @@ def test_init_from_local_torchvision_and_lightning_files(tmp_path):
     assert torch.equal(model.backbone.main.state_dict()[fpn_key], ref_bb[fpn_key])
     assert torch.equal(model.backbone.aux.state_dict()[fpn_key], stage.backbone.main.state_dict()[fpn_key])
 
+    # A network with a crop head and its memory initialises another from its weights, raw or as a
+    # Lightning checkpoint; the memory (training state, a dict in the state dict) is not copied.
+    crop = light_model(crop_head=True, crop_memory=16, state_on="uncommon")
+    crop.roi_heads.crop_memory.written += 5
+    raw, lit = tmp_path / "crop.pth", tmp_path / "crop.ckpt"
+    torch.save(crop.state_dict(), raw)
+    torch.save({"state_dict": {f"model.{k}": v for k, v in crop.state_dict().items()}}, lit)
+    for path in (raw, lit):
+        again = light_model(crop_head=True, crop_memory=16, state_on="uncommon", weights=str(path))
+        weight = "roi_heads.crop_head.part.weight"
+        assert torch.equal(again.state_dict()[weight], crop.state_dict()[weight])
+        assert int(again.roi_heads.crop_memory.written) == 0
+
     with pytest.warns(UserWarning, match="randomly initialised"):
         VUSMaskRCNN(backbone="resnet18", backbones="single_frozen", min_size=64, max_size=64)
     with pytest.raises(FileNotFoundError, match="does not exist"):

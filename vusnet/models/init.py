@@ -37,9 +37,14 @@ def load_state_dict_file(path: str | Path) -> dict[str, Tensor]:
         return sd
     if isinstance(obj, dict) and "model" in obj and isinstance(obj["model"], dict):
         return obj["model"]
-    if isinstance(obj, dict) and all(isinstance(v, Tensor) for v in obj.values()):
+    if isinstance(obj, dict) and all(isinstance(v, Tensor) or _is_extra_state(v) for v in obj.values()):
         return obj
     raise ValueError(f"{path}: expected a state dict, a Lightning checkpoint ('state_dict') or {{'model': ...}}")
+
+
+def _is_extra_state(value) -> bool:
+    """A module's extra state in a state dict (the crop head's memory: a dict of tensors)."""
+    return isinstance(value, dict) and all(isinstance(v, Tensor) for v in value.values())
 
 
 def backbone_state(sd: dict[str, Tensor], source: str = "main") -> dict[str, Tensor]:
@@ -60,7 +65,8 @@ def backbone_state(sd: dict[str, Tensor], source: str = "main") -> dict[str, Ten
 
 
 def load_matching(module: nn.Module, sd: dict[str, Tensor], what: str) -> tuple[list[str], list[str]]:
-    """Copy every tensor of ``sd`` whose key and shape exist in ``module``; log what was skipped.
+    """Copy every tensor of ``sd`` whose key and shape exist in ``module``; log what was skipped. Extra state
+    (the crop head's memory of training crops) is training state, not weights: it is skipped.
 
     Returns (loaded keys, skipped keys). Raises if nothing matched (a wrong file is an error, not a
     silently random network).
@@ -68,7 +74,7 @@ def load_matching(module: nn.Module, sd: dict[str, Tensor], what: str) -> tuple[
     own = module.state_dict()
     loaded, skipped = [], []
     for k, v in sd.items():
-        if k in own and own[k].shape == v.shape:
+        if isinstance(v, Tensor) and isinstance(own.get(k), Tensor) and own[k].shape == v.shape:
             loaded.append(k)
         else:
             skipped.append(k)
