@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import cv2
 import numpy as np
 import pytest
 
@@ -20,7 +21,9 @@ from augment.edit import (
     model_data,
     render_scene,
 )
+from augment.edit.lights import AMBER, BLOOM_GAIN, DEFAULT_EMISSION, RED
 from augment.edit.scene import PART_INDEX
+from augment.shading import srgb_to_linear
 from augment.vocab import CATEGORY_CAR, CATEGORY_CAR_UNCOMMON, STATE_INDEX
 from tests.conftest import near, spread
 from tests.edit_scenes import make_scene, pose_front_left
@@ -167,7 +170,10 @@ def test_awkward_cars_do_not_crash(warp):
     assert res.stats["too_small"] == 1
 
 
-def test_lights_recolour_lamps_with_glow():
+def test_lights_add_an_emission_with_bloom():
+    """A lit lamp adds its emission to what its pixels reflect, in linear radiance, and the camera clips:
+    red saturates on a stop lamp whose green stays low, an amber lamp reads pale yellow, a brighter
+    emission is brighter everywhere, and the bloom lights the pixels next to the lamp only."""
     scene = make_scene([pose_front_left(heading=0.9, z=7.0)])  # rear-left view: taillights visible
     raster = render_scene(scene)
     data = model_data(scene.cars[0])
@@ -176,21 +182,44 @@ def test_lights_recolour_lamps_with_glow():
     fp[own] = data.face_part[raster.face_id[own]]
     lamps = np.isin(fp, [PART_INDEX["taillight_left"], PART_INDEX["taillight_right"]])
     assert lamps.sum() > 20
-    stop = edit_scene(scene, np.random.default_rng(0), EditConfig(), edits=[CarEdit(0, (), ("taillight_stop",))])
-    hazard = edit_scene(scene, np.random.default_rng(0), EditConfig(), edits=[CarEdit(0, (), ("alarm",))])
+
+    def lit(items, emission=None):
+        return edit_scene(
+            scene, np.random.default_rng(0), EditConfig(), edits=[CarEdit(0, (), items, lamp_emission=emission)]
+        )
+
+    stop, hazard = lit(("taillight_stop",)), lit(("alarm",))
+    before = srgb_to_linear(scene.image[lamps])
+    for res, colour in ((stop, RED), (hazard, AMBER)):
+        after = srgb_to_linear(res.image[lamps])
+        floor = np.minimum(1.0, before + DEFAULT_EMISSION * colour)
+        ceiling = np.minimum(1.0, before + DEFAULT_EMISSION * colour * (1 + BLOOM_GAIN))
+        assert (after >= floor - 0.01).all() and (after <= ceiling + 0.01).all()
     r, g, b = stop.image[lamps].astype(float).mean(0)
-    assert r > 180 and r > 2.5 * g
+    assert (stop.image[lamps][:, 0] == 255).all() and g < 0.6 * r
     r, g, b = hazard.image[lamps].astype(float).mean(0)
-    assert r > 180 and 0.35 * r < g < 0.85 * r and b < 0.5 * g  # amber
-    # glow: pixels around the lamps brighten too, not only the lamp
-    ring = np.zeros_like(lamps)
-    ys, xs = np.nonzero(lamps)
-    ring[max(0, ys.min() - 4) : ys.max() + 5, max(0, xs.min() - 4) : xs.max() + 5] = True
-    ring &= ~lamps
+    assert r == 255 and g > 0.8 * r and b < 0.6 * g  # bright amber: red and green clip, blue stays low
+    dim, bright = lit(("taillight_stop",), 1.5), lit(("taillight_stop",), 6.5)
+    assert (bright.image[lamps] >= dim.image[lamps]).all() and (bright.image[lamps] > dim.image[lamps]).any()
+    # bloom: the pixels next to a lamp brighten, pixels well away from it do not change
+    ring = cv2.dilate(lamps.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & ~lamps
+    far = ~cv2.dilate(lamps.astype(np.uint8), np.ones((15, 15), np.uint8)).astype(bool)
     assert (stop.image[ring].astype(int).sum(1) > scene.image[ring].astype(int).sum(1)).mean() > 0.5
+    assert (stop.image[far] == scene.image[far]).all()
     (lab,) = stop.labels
     assert lab.category == CATEGORY_CAR_UNCOMMON and lab.states[STATE_INDEX["taillight_stop"]] == 1
     assert (lab.part_mask == (lamps & lab.mask)).all()
+
+
+def test_the_sampler_draws_each_light_events_emission_in_its_range():
+    with pytest.raises(ValueError, match="lamp_emission"):
+        EditConfig(lamp_emission=(0.0, 2.0))
+    with pytest.raises(ValueError, match="lamp_emission"):
+        EditConfig(lamp_emission=(3.0, 2.0))
+    scene = make_scene([pose_front_left(heading=0.9, z=7.0)])
+    config = EditConfig(p_edit=1.0, p_movable=0.0, p_lights=1.0, lamp_emission=(2.0, 3.0))
+    drawn = [edit_scene(scene, np.random.default_rng(s), config).edits[0].lamp_emission for s in range(8)]
+    assert all(2.0 <= e <= 3.0 for e in drawn) and len(set(drawn)) == len(drawn)
 
 
 def test_a_lamp_seen_from_behind_stays_dark():

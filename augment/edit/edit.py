@@ -8,7 +8,7 @@ Pipeline per image (stage names are those of the timings and of ``vusnet-bench a
    ``inverse`` (``augment.edit.movable``).
 3. ``invisible``: reverse side (BRDF under the image's environment map) and revealed interior
    (``augment.edit.invisible``), then depth-tested compositing (``augment.edit.composite``).
-4. ``lights``: lamp recolouring with glow (``augment.edit.lights``).
+4. ``lights``: lamps switched on, their emission added with a bloom (``augment.edit.lights``).
 5. ``human`` (only with ``EditConfig.p_human > 0`` or ``p_bystander > 0``): people interacting with opened
    doors, trunks and bonnets, and bystanders beside cars without interacting (VHI data,
    ``augment.human.synth.add_people``), depth-tested against the edited scene.
@@ -312,6 +312,7 @@ def apply_car_edit(
             t = _tick(timings, "invisible", t)
     if edit.light_items:
         colours = lamp_colours(edit.light_items)
+        emission = edit.lamp_emission if edit.lamp_emission is not None else float(np.mean(config.lamp_emission))
         P = posed_vertices(car)
         crop = projected_crop(P, scene.K, H, W, margin=48)
         lit_any = False
@@ -330,7 +331,7 @@ def apply_car_edit(
                     continue
                 z_lamp = float(np.median(depth_c[rr, cc]))
                 other = (state.mesh_id[sl] >= 0) & ~owner_c & (depth_c < z_lamp)
-                light_lamp(img_crop, rr, cc, colour, glow_mask=~other)
+                light_lamp(img_crop, rr, cc, colour, glow_mask=~other, emission=emission, image_width=W)
                 if regions is not None:
                     regions["lamps"][sl][rr, cc] = True
                 if part_mask is None:

@@ -1,10 +1,12 @@
-"""Semantic parts: head- and taillights recoloured as lit lamps with a glow (paper: "yellow or red
-flashing effects").
+"""Semantic parts: head- and taillights switched on (paper: "yellow or red flashing effects").
 
-A lit lamp keeps the texture of the source pixels (its luminance modulates the lamp colour), its core is
-pushed towards a saturated hot colour, and a soft halo of the lamp colour is screen-blended around it, so
-the lamp reads as emitting light rather than painted. Light *events* set state items
-(``augment.vocab.STATE_ITEMS``):
+A lit lamp emits light: in linear radiance (sRGB level 255 = 1) the lamp's pixels get an emission of the
+lamp colour added to what they reflect, and the camera clips what exceeds its white. So the reflector's
+texture shows where a channel stays below white, the lamp's own channel saturates, and a bright amber
+lamp reads pale yellow with a white-hot core, as a photographed lamp does; a small bloom of the emission
+(a Gaussian of the lens, its width a fixed fraction of the image's) spills onto the pixels around it. The
+emission's strength is drawn per light event (``EditConfig.lamp_emission``). Light *events* set state
+items (``augment.vocab.STATE_ITEMS``):
 
 * ``turn_left`` / ``turn_right``: amber on the head- and taillight of that side
   (``headlight_<side>_turn`` + ``taillight_<side>_turn``);
@@ -17,7 +19,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from augment.shading import LUMA
+from augment.shading import linear_to_srgb, srgb_to_linear
 from augment.vocab import LIGHT_STATE_PARTS
 
 LIGHT_EVENTS: dict[str, tuple[str, ...]] = {
@@ -27,12 +29,20 @@ LIGHT_EVENTS: dict[str, tuple[str, ...]] = {
     "hazard": ("alarm",),
 }
 
-AMBER = np.array([255.0, 150.0, 20.0], dtype=np.float32)
-RED = np.array([255.0, 30.0, 24.0], dtype=np.float32)
+#: Lamp colours as linear RGB of unit peak: signal amber and red (ECE R6/R7 chromaticities, with the
+#: channel crosstalk of a camera's colour filters).
+AMBER = np.array([1.0, 0.40, 0.03], dtype=np.float32)
+RED = np.array([1.0, 0.04, 0.02], dtype=np.float32)
+#: Emission of a lit lamp (linear, sRGB white = 1) when an edit does not draw one: the middle of the
+#: default ``EditConfig.lamp_emission`` range.
+DEFAULT_EMISSION = 4.0
+#: The bloom: this fraction of the emission, spread by a Gaussian of ``BLOOM_SIGMA`` image widths.
+BLOOM_GAIN = 0.25
+BLOOM_SIGMA = 1.0 / 500.0
 
 
 def lamp_colours(state_items: list[str] | tuple[str, ...]) -> dict[str, np.ndarray]:
-    """Semantic part -> lamp colour (sRGB 0-255) for a set of light state items. Turn/hazard amber wins
+    """Semantic part -> lamp colour (linear RGB, unit peak) for a set of light state items. Turn/hazard amber wins
     over stop red on a taillight (the flashing signal is what one sees)."""
     colours: dict[str, np.ndarray] = {}
     for item in state_items:
@@ -52,40 +62,35 @@ def light_lamp(
     cols: np.ndarray,
     colour: np.ndarray,
     glow_mask: np.ndarray | None = None,
-    strength: float = 1.0,
+    emission: float = DEFAULT_EMISSION,
+    image_width: int | None = None,
 ) -> None:
-    """Light one lamp in place.
+    """Light one lamp in place: add its emission in linear radiance, bloom included, and clip.
 
     Args:
-        image: (H, W, 3) uint8 RGB, modified in place.
+        image: (H, W, 3) uint8 RGB, modified in place (a window of the full image is fine: give
+            ``image_width``).
         rows, cols: (N,) the lamp's visible pixels.
-        colour: (3,) lamp colour, sRGB 0-255.
-        glow_mask: optional (H, W) bool, where the halo may be drawn (False over nearer objects).
-        strength: 0..1 scales core and halo.
+        colour: (3,) lamp colour, linear RGB of unit peak (:data:`AMBER`, :data:`RED`).
+        glow_mask: optional (H, W) bool, where the bloom may be drawn (False over nearer objects).
+        emission: the lamp's radiance at its colour's peak channel, in units of the sRGB white (> 0).
+        image_width: width of the whole image, which sets the bloom's width (default ``image``'s).
     """
     if rows.size == 0:
         return
+    if not (np.isfinite(emission) and emission > 0):
+        raise ValueError(f"light_lamp: emission must be a positive number, got {emission!r}")
     H, W = image.shape[:2]
-    n = rows.size
-    radius = float(np.clip(0.6 * np.sqrt(n), 2.0, 40.0))
-    pad = int(np.ceil(3 * radius)) + 1
-    y0, y1 = max(0, rows.min() - pad), min(H, rows.max() + pad + 1)
-    x0, x1 = max(0, cols.min() - pad), min(W, cols.max() + pad + 1)
-    win = image[y0:y1, x0:x1].astype(np.float32) / 255.0
+    sigma = max(1.0, BLOOM_SIGMA * float(image_width or W))
+    pad = int(np.ceil(3 * sigma)) + 1
+    y0, y1 = max(0, int(rows.min()) - pad), min(H, int(rows.max()) + pad + 1)
+    x0, x1 = max(0, int(cols.min()) - pad), min(W, int(cols.max()) + pad + 1)
+    win = srgb_to_linear(image[y0:y1, x0:x1])
     lamp = np.zeros(win.shape[:2], dtype=np.float32)
     lamp[rows - y0, cols - x0] = 1.0
-    c = colour.astype(np.float32) / 255.0
-    # Core: lamp colour modulated by the source luminance (keeps reflector texture), brightened to a hot
-    # centre by a blurred copy of the lamp mask.
-    lum = (win @ LUMA)[..., None]
-    core_w = cv2.GaussianBlur(lamp, (0, 0), sigmaX=max(0.8, radius / 4))[..., None]
-    hot = np.clip(c * (0.65 + 0.6 * lum) + 0.35 * core_w * (1.0 - c), 0.0, 1.0)
-    a = (0.9 * strength) * lamp[..., None]
-    out = win * (1 - a) + hot * a
-    # Halo: screen blend of the colour weighted by a wide blur of the lamp.
-    halo = cv2.GaussianBlur(lamp, (0, 0), sigmaX=radius)[..., None]
-    halo = np.clip(halo * 1.6 * strength, 0.0, 0.85)
+    emit = (float(emission) * np.asarray(colour, np.float32))[None, None, :]
+    bloom = cv2.GaussianBlur(lamp, (0, 0), sigmaX=sigma)[..., None] * BLOOM_GAIN
     if glow_mask is not None:
-        halo = halo * glow_mask[y0:y1, x0:x1, None]
-    out = 1.0 - (1.0 - out) * (1.0 - halo * c)
-    image[y0:y1, x0:x1] = np.clip(out * 255.0 + 0.5, 0, 255).astype(np.uint8)
+        bloom = bloom * glow_mask[y0:y1, x0:x1, None]
+    out = win + (lamp[..., None] + bloom) * emit
+    image[y0:y1, x0:x1] = linear_to_srgb(out)

@@ -42,6 +42,9 @@ class EditConfig:
         p_movable: probability that an edited car opens movable parts.
         p_lights: probability that an edited car gets a light event (at least one of the two is done).
         light_events: events to draw from (``augment.edit.lights.LIGHT_EVENTS``).
+        lamp_emission: (lo, hi) a light event's lamps emit a radiance drawn uniformly from this range, in
+            units of the image's white (``augment.edit.lights.light_lamp``; above 1 the lamp's colour
+            channel saturates, as in a photograph).
         min_area: skip cars with fewer visible pixels (at the image's resolution).
         min_visible_rate: skip cars whose dataset visible_rate is lower.
         min_visible_fraction: skip cars of which the scene shows a smaller fraction of their own pixels.
@@ -74,6 +77,7 @@ class EditConfig:
     p_movable: float = 0.85
     p_lights: float = 0.3
     light_events: tuple[str, ...] = tuple(LIGHT_EVENTS)
+    lamp_emission: tuple[float, float] = (1.5, 6.5)
     min_area: int = 1500
     min_visible_rate: float = 0.5
     min_visible_fraction: float = 0.6
@@ -101,6 +105,7 @@ class EditConfig:
         self.parts = tuple(self.parts)
         self.light_events = tuple(self.light_events)
         self.angle_fraction = tuple(float(x) for x in self.angle_fraction)
+        self.lamp_emission = tuple(float(x) for x in self.lamp_emission)
         bad = [p for p in self.parts if p not in MOVABLE_PARTS]
         if bad:
             raise ValueError(f"EditConfig.parts: unknown movable parts {bad}; expected {MOVABLE_PARTS}")
@@ -114,6 +119,9 @@ class EditConfig:
         ):
             if value not in allowed:
                 raise ValueError(f"EditConfig.{name}: {value!r}, expected one of {allowed}")
+        e_lo, e_hi = self.lamp_emission
+        if not (0.0 < e_lo <= e_hi < float("inf")):
+            raise ValueError(f"EditConfig.lamp_emission: expected 0 < lo <= hi, got {self.lamp_emission}")
         lo, hi = self.angle_fraction
         if not (0.0 <= lo <= hi <= 1.0):
             raise ValueError(f"EditConfig.angle_fraction: expected 0 <= lo <= hi <= 1, got {self.angle_fraction}")
@@ -137,11 +145,13 @@ class EditConfig:
 
 @dataclass
 class CarEdit:
-    """The edit drawn for one car: part motions and light state items."""
+    """The edit drawn for one car: part motions, light state items and the lamps' emission (None: the
+    middle of ``EditConfig.lamp_emission``)."""
 
     car_index: int
     motions: tuple[PartMotion, ...] = ()
     light_items: tuple[str, ...] = ()
+    lamp_emission: float | None = None
 
     @property
     def empty(self) -> bool:
@@ -196,9 +206,11 @@ def draw_edit(
             motions.append(PartMotion(str(name), float(np.deg2rad(lo_deg + f * (hi_deg - lo_deg)))))
         motions.sort(key=lambda m: MOVABLE_PARTS.index(m.part))
     light_items: tuple[str, ...] = ()
+    emission = None
     if do_light:
         light_items = LIGHT_EVENTS[str(rng.choice(lamps))]
-    return CarEdit(car_index=car_index, motions=tuple(motions), light_items=light_items)
+        emission = float(rng.uniform(*config.lamp_emission))
+    return CarEdit(car_index=car_index, motions=tuple(motions), light_items=light_items, lamp_emission=emission)
 
 
 def plan_edits(

@@ -9,6 +9,7 @@ edit:
   p_movable: 0.85
   p_lights: 0.3
   light_events: [turn_left, turn_right, stop, hazard]
+  lamp_emission: [1.5, 6.5]   # a lit lamp's radiance, drawn per event, in units of the image's white
   min_area: 1500         # visible pixels of a car (at pixels_at_width)
   min_visible_rate: 0.5  # ApolloCar3D visible_rate
   min_visible_fraction: 0.6

@@ -27,8 +27,10 @@ closed image as the do-nothing reference. Two sources (``fidelity_source``):
   state on as well (``opening.json`` ``light``), against ``lit.png``; the whole part and the other regions
   are those of the opening alone. ``relight=false`` turns off the outer side's relighting
   (``EditConfig.relight``), ``grain=false`` the sensor grain of the synthesised pixels
-  (``EditConfig.grain``). Per region also the noise level (``.regions.<region>.noise``, sRGB levels: the
-  MAD of a high-pass residual, as ``augment.edit.grain`` measures it) of the edit and of the truth
+  (``EditConfig.grain``), ``lamp_emission=X`` lights the lamps with that emission (default: the middle
+  of ``EditConfig.lamp_emission``, which training draws from). Per region also the noise level
+  (``.regions.<region>.noise``, sRGB levels: the MAD of a high-pass residual, as ``augment.edit.grain``
+  measures it) of the edit and of the truth
   (``.truth_noise``) over the same pixels: an edit smoother than the truth shows its part by that alone.
 * ``real``: real models posed by real pose files, rendered by :func:`render_shaded` closed and opened
   (stand-in renders); region: the opened part where it is the nearest surface. JSON: ``fidelity_real.*``.
@@ -39,7 +41,8 @@ Usage::
     vusnet-bench augment [repeat=3] [train_width=1333] [speed=true] [fidelity=false]
                          [fidelity_source=synthetic|real|both] [pairs=24] [fidelity_resolution=846x677]
                          [world_models=synthetic|real] [world=DIR] [models_dir=...] [parts_dir=DIR|auto]
-                         [poses_dir=...] [relight=true] [grain=true] [out=FILE]
+                         [poses_dir=...] [relight=true] [grain=true] [lamp_emission=X]
+                         [out=FILE]
 
 ``world=DIR``: an existing world built with ``paired=true`` (skips the build).
 """
@@ -127,9 +130,10 @@ class _FidelityAccumulator:
     each against the unedited image over the same pixels.
     """
 
-    def __init__(self, relight: bool = True, grain: bool = True):
+    def __init__(self, relight: bool = True, grain: bool = True, lamp_emission: float | None = None):
         self.relight = relight
         self.grain = grain
+        self.lamp_emission = lamp_emission
         self.values = {(w, e): ([], []) for w in WARP_NAMES for e in ENVMAP_KEYS}
         self.unedited = ([], [])
         self.wins = {k: 0 for k in self.values}  # pairs where the edit's PSNR beats the unedited image's
@@ -185,7 +189,7 @@ class _FidelityAccumulator:
                         scene,
                         np.random.default_rng(0),
                         cfg,
-                        edits=[CarEdit(car_index, motion, (light,))],
+                        edits=[CarEdit(car_index, motion, (light,), lamp_emission=self.lamp_emission)],
                         record_regions=True,
                     )
                     lamps = lit.regions["lamps"] if lit.edits else None
@@ -219,6 +223,7 @@ class _FidelityAccumulator:
         out["count"] = self.count
         out["relight"] = self.relight
         out["grain"] = self.grain
+        out["lamp_emission"] = self.lamp_emission
         return out
 
 
@@ -237,13 +242,13 @@ def _noise_level(image: np.ndarray, mask: np.ndarray) -> float:
     return float("nan") if level is None else float(level)
 
 
-def _fidelity(models, pose_files, size, max_pairs=24, seed=0, relight=True, grain=True) -> dict:
+def _fidelity(models, pose_files, size, max_pairs=24, seed=0, relight=True, grain=True, lamp_emission=None) -> dict:
     """Stand-in renders of real models (:func:`render_shaded`) closed and opened; ``fidelity_real.*``."""
     from augment.edit import PartMotion, car_stats, render_scene
     from augment.edit.movable import render_opened
 
     rng = np.random.default_rng(seed)
-    acc = _FidelityAccumulator(relight, grain)
+    acc = _FidelityAccumulator(relight, grain, lamp_emission)
     for cars in pose_files:
         if acc.count >= max_pairs:
             break
@@ -399,14 +404,33 @@ class PairedWorldScenes:
         return Scene(image=pair.closed, K=np.asarray(meta["K"], np.float64), cars=cars, image_id=pair.pair_id)
 
 
-def paired_fidelity(world_dir: str | Path, min_region: int = 50, relight: bool = True, grain: bool = True) -> dict:
+def _emission(value) -> float | None:
+    """The ``lamp_emission=`` option: empty / ``null`` for the edit's default, else a positive number."""
+    if value in (None, "", "null", "none", "default"):
+        return None
+    try:
+        x = float(value)
+    except ValueError:
+        x = float("nan")
+    if not (np.isfinite(x) and x > 0):
+        raise SystemExit(f"lamp_emission must be a positive number, got {value!r}")
+    return x
+
+
+def paired_fidelity(
+    world_dir: str | Path,
+    min_region: int = 50,
+    relight: bool = True,
+    grain: bool = True,
+    lamp_emission: float | None = None,
+) -> dict:
     """Fidelity over every pair of a paired world (``fidelity.*``); pairs whose opened part shows fewer
     than ``min_region`` pixels in the ground truth are skipped and counted (``skipped_small_region``)."""
     from augment.edit import PartMotion
     from datamodules.synthetic import load_pairs
 
     scenes = PairedWorldScenes(world_dir)
-    acc = _FidelityAccumulator(relight, grain)
+    acc = _FidelityAccumulator(relight, grain, lamp_emission)
     pairs = load_pairs(world_dir)
     skipped = 0
     for pair in pairs:
@@ -434,7 +458,11 @@ def _print_fidelity(title: str, fid: dict) -> None:
     ]
     rows.append(["unedited (closed image)", "-", fid["unedited"]["psnr"], fid["unedited"]["ssim"], "-"])
     print_table(["warp", "envmap", "PSNR dB", "SSIM", "PSNR beats unedited"], rows)
-    print(f"\nmedian PSNR dB by region (pairs with >= {MIN_REGION_PIXELS} pixels of it), relight={fid['relight']}")
+    emission = fid.get("lamp_emission")
+    print(
+        f"\nmedian PSNR dB by region (pairs with >= {MIN_REGION_PIXELS} pixels of it), relight={fid['relight']}, "
+        f"lamp_emission={'default' if emission is None else emission}"
+    )
     rows = []
     for w in WARP_NAMES:
         for e in ENVMAP_KEYS:
@@ -480,10 +508,12 @@ def main(argv: list[str]) -> dict:
             "poses_dir": str(SHARED_DIR / "apollocar3d" / "car_poses"),
             "relight": True,
             "grain": True,
+            "lamp_emission": "",
             "out": "",
         },
     )
     source = args["fidelity_source"]
+    emission = _emission(args["lamp_emission"])
     if source not in ("synthetic", "real", "both"):
         raise SystemExit(f"fidelity_source must be synthetic, real or both, got {source!r}")
     import numba
@@ -528,13 +558,21 @@ def main(argv: list[str]) -> dict:
                 args["poses_dir"],
             )
             world = ensure_world(settings, progress=False)
-        fid = paired_fidelity(world, relight=args["relight"], grain=args["grain"])
+        fid = paired_fidelity(world, relight=args["relight"], grain=args["grain"], lamp_emission=emission)
         fid["world"] = str(world)
         fid["world_models"] = args["world_models"] if not args["world"] else "given"
         result["fidelity"] = fid
         _print_fidelity(f"fidelity, synthetic world paired renders ({world.name})", fid)
     if args["fidelity"] and source in ("real", "both"):
-        fid = _fidelity(models, poses, half, max_pairs=args["pairs"], relight=args["relight"], grain=args["grain"])
+        fid = _fidelity(
+            models,
+            poses,
+            half,
+            max_pairs=args["pairs"],
+            relight=args["relight"],
+            grain=args["grain"],
+            lamp_emission=emission,
+        )
         result["fidelity_real"] = fid
         _print_fidelity(f"fidelity, real models, stand-in renders at {half[0]}x{half[1]}", fid)
     write_json(result, "augment", args["out"] or None)
