@@ -83,6 +83,22 @@ def test_lamps_region_is_measured_against_the_lit_render(world, monkeypatch):
         assert lamps["psnr"] > fid[w]["envmap"]["unedited_regions"]["lamps"]["psnr"]
 
 
+def test_lamp_emission_option_lights_the_lamps_with_that_strength(world, monkeypatch):
+    """``lamp_emission=E`` measures the lamps at that emission (recorded in the result); the whole part does
+    not depend on it; a value that is not a positive number is refused by name."""
+    import vusnet.bench.augment as bench
+
+    monkeypatch.setattr(bench, "MIN_REGION_PIXELS", 1)
+    default, dim = paired_fidelity(world), paired_fidelity(world, lamp_emission=0.3)
+    assert default["lamp_emission"] is None and dim["lamp_emission"] == 0.3
+    for w in WARP_NAMES:
+        assert dim[w]["envmap"]["psnr"] == default[w]["envmap"]["psnr"]
+        assert dim[w]["envmap"]["regions"]["lamps"]["psnr"] != default[w]["envmap"]["regions"]["lamps"]["psnr"]
+    for bad in ("abc", "0", "-2", "nan"):
+        with pytest.raises(SystemExit, match="lamp_emission"):
+            main(["speed=false", "fidelity=true", f"world={world}", f"lamp_emission={bad}"])
+
+
 def test_grain_brings_the_synthesised_regions_to_the_renders_noise(world, monkeypatch):
     """The world's renders carry sensor noise everywhere; without grain the reverse side and the opening the
     edit synthesises are smooth, with it they are not. (The level follows the edit's own brightness, which
