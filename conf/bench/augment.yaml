@@ -15,6 +15,6 @@ models_dir: ${vusnet_shared:}/apollocar3d/car_models_json
 parts_dir: auto
 poses_dir: ${vusnet_shared:}/apollocar3d/car_poses
 relight: true  # relight the moved outer side (EditConfig.relight); false: the warped colours as they are
-lamp_emission: null  # a lit lamp's emission (null: the middle of EditConfig.lamp_emission)
+lamp_emission: ""  # a lit lamp's emission (empty: the middle of EditConfig.lamp_emission)
 grain: true  # top up the sensor noise of the synthesised pixels (EditConfig.grain); false: leave them smooth
 out: ""
