@@ -29,8 +29,8 @@ LIGHT_EVENTS: dict[str, tuple[str, ...]] = {
     "hazard": ("alarm",),
 }
 
-#: Lamp colours as linear RGB of unit peak: signal amber and red (ECE R6/R7 chromaticities, with the
-#: channel crosstalk of a camera's colour filters).
+#: Lamp colours as linear RGB of unit peak: signal amber (sRGB (255, 170, 48) unclipped) and red ((255, 56,
+#: 39)). Chosen by eye for the hue of photographed lamps, not measured from one.
 AMBER = np.array([1.0, 0.40, 0.03], dtype=np.float32)
 RED = np.array([1.0, 0.04, 0.02], dtype=np.float32)
 #: Emission of a lit lamp (linear, sRGB white = 1) when an edit does not draw one: the middle of the
