@@ -21,7 +21,7 @@ from augment.edit import (
     model_data,
     render_scene,
 )
-from augment.edit.lights import AMBER, BLOOM_GAIN, DEFAULT_EMISSION, RED
+from augment.edit.lights import AMBER, BLOOM_GAIN, RED
 from augment.edit.scene import PART_INDEX
 from augment.shading import srgb_to_linear
 from augment.vocab import CATEGORY_CAR, CATEGORY_CAR_UNCOMMON, STATE_INDEX
@@ -189,11 +189,12 @@ def test_lights_add_an_emission_with_bloom():
         )
 
     stop, hazard = lit(("taillight_stop",)), lit(("alarm",))
+    emission = float(np.mean(EditConfig().lamp_emission))  # a hand-made edit's: the drawn range's middle
     before = srgb_to_linear(scene.image[lamps])
     for res, colour in ((stop, RED), (hazard, AMBER)):
         after = srgb_to_linear(res.image[lamps])
-        floor = np.minimum(1.0, before + DEFAULT_EMISSION * colour)
-        ceiling = np.minimum(1.0, before + DEFAULT_EMISSION * colour * (1 + BLOOM_GAIN))
+        floor = np.minimum(1.0, before + emission * colour)
+        ceiling = np.minimum(1.0, before + emission * colour * (1 + BLOOM_GAIN))
         assert (after >= floor - 0.01).all() and (after <= ceiling + 0.01).all()
     r, g, b = stop.image[lamps].astype(float).mean(0)
     assert (stop.image[lamps][:, 0] == 255).all() and g < 0.6 * r

@@ -331,7 +331,7 @@ def apply_car_edit(
                     continue
                 z_lamp = float(np.median(depth_c[rr, cc]))
                 other = (state.mesh_id[sl] >= 0) & ~owner_c & (depth_c < z_lamp)
-                light_lamp(img_crop, rr, cc, colour, glow_mask=~other, emission=emission, image_width=W)
+                light_lamp(img_crop, rr, cc, colour, emission, glow_mask=~other, image_width=W)
                 if regions is not None:
                     regions["lamps"][sl][rr, cc] = True
                 if part_mask is None:

@@ -33,9 +33,6 @@ LIGHT_EVENTS: dict[str, tuple[str, ...]] = {
 #: 39)). Chosen by eye for the hue of photographed lamps, not measured from one.
 AMBER = np.array([1.0, 0.40, 0.03], dtype=np.float32)
 RED = np.array([1.0, 0.04, 0.02], dtype=np.float32)
-#: Emission of a lit lamp (linear, sRGB white = 1) when an edit does not draw one: the middle of the
-#: default ``EditConfig.lamp_emission`` range.
-DEFAULT_EMISSION = 4.0
 #: The bloom: this fraction of the emission, spread by a Gaussian of ``BLOOM_SIGMA`` image widths.
 BLOOM_GAIN = 0.25
 BLOOM_SIGMA = 1.0 / 500.0
@@ -61,8 +58,8 @@ def light_lamp(
     rows: np.ndarray,
     cols: np.ndarray,
     colour: np.ndarray,
+    emission: float,
     glow_mask: np.ndarray | None = None,
-    emission: float = DEFAULT_EMISSION,
     image_width: int | None = None,
 ) -> None:
     """Light one lamp in place: add its emission in linear radiance, bloom included, and clip.
@@ -72,8 +69,8 @@ def light_lamp(
             ``image_width``).
         rows, cols: (N,) the lamp's visible pixels.
         colour: (3,) lamp colour, linear RGB of unit peak (:data:`AMBER`, :data:`RED`).
-        glow_mask: optional (H, W) bool, where the bloom may be drawn (False over nearer objects).
         emission: the lamp's radiance at its colour's peak channel, in units of the sRGB white (> 0).
+        glow_mask: optional (H, W) bool, where the bloom may be drawn (False over nearer objects).
         image_width: width of the whole image, which sets the bloom's width (default ``image``'s).
     """
     if rows.size == 0:
