@@ -192,6 +192,12 @@ def write_bytes(path: str | Path, data: bytes | bytearray | memoryview, fsync: b
     return len(data)
 
 
+def copy_file(src: str | Path, dst: str | Path, fsync: bool = True) -> int:
+    """Atomically copy the bytes of ``src`` to ``dst`` (a file that is copied appears complete or not at all,
+    unlike ``shutil.copy``); returns the number of bytes written."""
+    return write_bytes(dst, Path(src).read_bytes(), fsync=fsync)
+
+
 def write_text(path: str | Path, text: str, encoding: str = "utf-8", fsync: bool = True) -> int:
     """Atomically write ``text`` to ``path``; returns the number of bytes written."""
     return write_bytes(path, text.encode(encoding), fsync=fsync)

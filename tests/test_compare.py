@@ -24,17 +24,29 @@ def test_compare_table_missing_and_failed(tmp_path, capsys):
     _run(
         sweep / "0",
         "a",
-        {"test/bbox_map": 0.5, "test/segm_map": 0.25, "test/state_match": 0.9, "test/state_match_all_closed": 0.875},
+        {
+            "test/bbox_map": 0.5,
+            "test/segm_map": 0.25,
+            "test/state_match": 0.9,
+            "test/state_match_all_closed": 0.875,
+            "test/gtbox_state_auc": 0.625,
+        },
         50,
     )
     _run(sweep / "1", "b", {"test/bbox_map": 0.75}, 100)
     _run(sweep / "2", "c", None)
     text = compare([str(sweep), "--table", "ablation"])
     lines = text.splitlines()
-    assert lines[0].endswith("| State Desc. | State all-closed | State F1 | VHI Detection | VHI Semantics |")
-    assert lines[2] == "| a | 0.500 | 0.250 | missing | 0.900 | 0.875 | missing | missing | missing |"
-    assert lines[3] == "| b | 0.750 | missing | missing | missing | missing | missing | missing | missing |"
-    assert lines[4] == "| c | failed | failed | failed | failed | failed | failed | failed | failed |"
+    assert lines[0].endswith(
+        "| State Desc. | State all-closed | State F1 | Part IoU, GT boxes | Part IoU, whole car | State AUC, GT boxes"
+        " | Uncommon AUC, GT boxes | VHI Detection | VHI Semantics |"
+    )
+    assert lines[2] == (
+        "| a | 0.500 | 0.250 | missing | 0.900 | 0.875 | missing | missing | missing | 0.625 | missing"
+        " | missing | missing |"
+    )
+    assert lines[3] == "| b | 0.750 |" + " missing |" * 11
+    assert lines[4] == "| c |" + " failed |" * 12
     out = capsys.readouterr().out
     assert "model.backbones: a=a | b=b | c=c" in out
     assert "data.train.source.max_images" in out

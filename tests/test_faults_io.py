@@ -46,6 +46,18 @@ def test_exception_inside_atomic_open_keeps_previous_content(tmp_path):
     assert [x.name for x in tmp_path.iterdir()] == ["last.ckpt"]
 
 
+def test_copy_file_is_atomic_and_keeps_the_old_copy_when_the_source_is_missing(tmp_path):
+    src, dst = tmp_path / "LICENSE.txt", tmp_path / "out" / "LICENSE.txt"
+    src.write_bytes(b"licence text")
+    assert aio.copy_file(src, dst) == len(b"licence text")
+    assert dst.read_bytes() == b"licence text"
+    assert dst.stat().st_mode & 0o777 == 0o666 & ~aio._UMASK
+    with pytest.raises(FileNotFoundError):
+        aio.copy_file(tmp_path / "missing.txt", dst)
+    assert dst.read_bytes() == b"licence text"
+    assert [x.name for x in dst.parent.iterdir()] == ["LICENSE.txt"]
+
+
 def test_interrupt_between_mkstemp_and_the_write_leaves_no_temporary(tmp_path, monkeypatch):
     p = tmp_path / "last.ckpt"
     aio.write_bytes(p, b"old checkpoint")

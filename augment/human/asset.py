@@ -38,14 +38,13 @@ What the asset holds (body frame: x = the body's left, y = up, z = forward, metr
 from __future__ import annotations
 
 import os
-import shutil
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from augment.io import atomic_open
+from augment.io import atomic_open, copy_file
 from augment.paths import cache_dir
 
 #: Body regions of ``vertex_region`` / ``uv_region`` (index = value).
@@ -281,7 +280,7 @@ def build_asset(
     lic = out.with_name(out.name + ".licenses")
     lic.mkdir(exist_ok=True)
     for f in LICENSE_DIR.iterdir():
-        shutil.copy(f, lic / f.name)
+        copy_file(f, lic / f.name)
     if verbose:
         print(
             f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB) in {time.perf_counter() - t0:.1f} s: "

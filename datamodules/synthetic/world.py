@@ -21,6 +21,7 @@ from augment.camera import APOLLO_CAMERA_5, APOLLO_IMAGE_SIZE, model_to_camera, 
 from augment.io import (
     ImageReadError,
     atomic_open,
+    copy_file,
     fsync_paths,
     remove_temporaries,
     write_bytes,
@@ -510,7 +511,7 @@ def _write_static(out: Path, s: WorldSettings, A: _Assets) -> None:
         if src is None:
             save_car_model(asset.model, out / "car_models_json" / f"{name}.json")
         else:
-            shutil.copyfile(src, out / "car_models_json" / f"{name}.json")
+            copy_file(src, out / "car_models_json" / f"{name}.json")
         if asset.parts.parts:
             save_parts(asset.parts, out / "parts" / f"{name}.json")
     with atomic_open(out / "car_models.csv", "w", newline="") as fh:

@@ -47,11 +47,29 @@ _MAP_COLUMNS = [
     ("State all-closed", "test/state_match_all_closed"),
     ("State F1", "test/state_f1"),
 ]
+#: The part and state heads on the ground-truth boxes (``vusnet.metrics.evaluator``'s ``gtbox_*``), apart
+#: from the detector: the part mask's IoU beside the whole car's (what a head that learnt only the car
+#: scores), the state items' macro ROC AUC and the box classifier's car_uncommon-against-car AUC (0.5: chance).
+_GTBOX_COLUMNS = [
+    ("Part IoU, GT boxes", "test/gtbox_part_iou"),
+    ("Part IoU, whole car", "test/gtbox_part_iou_whole_car"),
+    ("State AUC, GT boxes", "test/gtbox_state_auc"),
+    ("Uncommon AUC, GT boxes", "test/gtbox_uncommon_auc"),
+]
+#: The rows after detection of the tables with tasks as rows.
+_TASK_ROWS = [
+    ("Ins. Seg. (mAP)", "test/segm_map"),
+    ("Part Seg. (mAP)", "test/part_map"),
+    ("State Description", "test/state_match"),
+    ("State all-closed", "test/state_match_all_closed"),
+    ("State F1", "test/state_f1"),
+    *_GTBOX_COLUMNS,
+]
 #: The VHI parsing columns: detection mAP and description ("semantics") mAP on detected boxes.
 _VHI_COLUMNS = [("VHI Detection", "test/vhi_det_map"), ("VHI Semantics", "test/vhi_desc_map")]
 TABLES = {
     "comparison": [("2D Det. (IoU)", "test/bbox_max_iou"), ("Ins. Seg. (IoU)", "test/segm_max_iou")],
-    "ablation": _MAP_COLUMNS + _VHI_COLUMNS,
+    "ablation": _MAP_COLUMNS + _GTBOX_COLUMNS + _VHI_COLUMNS,
     "vhi": [
         ("VHI Detection (mAP)", "test/vhi_det_map"),
         ("VHI Detection, random scores", "test/vhi_det_map_chance"),
@@ -63,23 +81,9 @@ TABLES = {
         ("Person (box mAP)", "test/person_bbox_map"),
         ("Person (keypoint mAP)", "test/kp_map"),
     ],
-    "structure": [
-        ("Detection (mAP)", "test/bbox_map"),
-        ("Ins. Seg. (mAP)", "test/segm_map"),
-        ("Part Seg. (mAP)", "test/part_map"),
-        ("State Description", "test/state_match"),
-        ("State all-closed", "test/state_match_all_closed"),
-        ("State F1", "test/state_f1"),
-    ],
-    "envmap": [
-        ("2D Detection (mAP)", "test/bbox_map"),
-        ("Ins. Seg. (mAP)", "test/segm_map"),
-        ("Part Seg. (mAP)", "test/part_map"),
-        ("State Description", "test/state_match"),
-        ("State all-closed", "test/state_match_all_closed"),
-        ("State F1", "test/state_f1"),
-    ],
-    "size": _MAP_COLUMNS,
+    "structure": [("Detection (mAP)", "test/bbox_map"), *_TASK_ROWS],
+    "envmap": [("2D Detection (mAP)", "test/bbox_map"), *_TASK_ROWS],
+    "size": _MAP_COLUMNS + _GTBOX_COLUMNS,
 }
 #: Tables the paper prints with tasks as rows and runs as columns.
 TRANSPOSED = {"structure", "envmap", "vhi"}
